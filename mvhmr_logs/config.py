@@ -9,7 +9,9 @@ Every ablation of the paper is a field here.
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Mapping
 from dataclasses import dataclass, field
+from typing import Any
 
 from mvhmr_logs.errors import ConfigError
 
@@ -32,6 +34,9 @@ class LossWeights:
     virtual_pose: float = 1e1
     virtual_vertice: float = 1e-1
     virtual_betas: float = 1e0
+    # Ours, not the paper's (0 = the paper): calibrated runs only, the virtual body placed in the
+    # world and reprojected into every calibrated camera (see mvhmr_logs/tta/__init__.py).
+    virtual_2d: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -63,6 +68,26 @@ class TTAConfig:
             raise ConfigError(f"unknown TTA setting(s): {', '.join(sorted(unknown))}")
         return dataclasses.replace(self, **changes)
 
+    def with_table(self, table: Mapping[str, Any]) -> TTAConfig:
+        """Overrides from a TOML ``[tta]`` table: TTAConfig fields, and loss weights under ``weights``
+        (e.g. ``{"steps": 100, "weights": {"virtual_2d": 0.0}}``). Unknown names are ConfigErrors."""
+        table = dict(table)
+        weights = table.pop("weights", None) or {}
+        if not isinstance(weights, Mapping):
+            raise ConfigError("TTA setting 'weights' must be a table of loss weights")
+        unknown_w = set(weights) - {f.name for f in dataclasses.fields(LossWeights)}
+        if unknown_w:
+            raise ConfigError(f"unknown TTA loss weight(s): {', '.join(sorted(unknown_w))}")
+        if "views" in table and table["views"] is not None:
+            table["views"] = tuple(table["views"])
+        config = self.with_overrides(**table)
+        if weights:
+            config = dataclasses.replace(
+                config,
+                weights=dataclasses.replace(config.weights, **{k: float(v) for k, v in weights.items()}),
+            )
+        return config
+
 
 def _paper_column(lr: float, reg_orient: float, con: float, con_vertice: float) -> TTAConfig:
     weights = LossWeights(
@@ -91,8 +116,14 @@ BLAZEPOSE_FIT_TTA: TTAConfig = dataclasses.replace(
     PAPER_TTA_DEFAULTS["camerahmr"],
     component="params",
     lr=3e-2,
+    confidence_threshold=0.5,
     weights=dataclasses.replace(
-        PAPER_TTA_DEFAULTS["camerahmr"].weights, kp=1e2, ana=1e2, reg_orient=3e0, con_pose=1.5e1
+        PAPER_TTA_DEFAULTS["camerahmr"].weights,
+        kp=1e2,
+        ana=1e2,
+        reg_orient=3e0,
+        con_pose=1.5e1,
+        virtual_2d=1e2,
     ),
 )
 BLAZEPOSE_FIT_TTA_NOTES = """
@@ -109,5 +140,14 @@ parameters (its own state), not a learned token, so the paper's CameraHMR column
   calibration-free MPJPE 40 -> 35 mm, calibrated 22.4 -> 20.5 mm (kp 100).
 - lr = 0.03 (paper 0.06): Adam steps are in parameter units (6D, shape, metres); 0.01 is too slow,
   0.06 overshoots (+1-3 mm).
+- virtual_2d = 100 (ours; the paper has no such term): calibrated runs also fit the fused body itself
+  to every calibrated camera's 2D (same units and λ as kp). On the shared recording's held-out-camera
+  check (every 2nd frame set, tools/heldout_camera.py) the tracks' median error in the unseen camera,
+  minus plain DLT's, goes +1.43 -> +1.06 px; synthetic MPJPE 19.7 -> 19.5 mm. 300 or 1000 gain nothing
+  more on the real recording and cost 1.4 / 2.4 mm on the synthetic one; dropping the virtual view's
+  consistency terms altogether (a plain multi-view fit) reaches +0.4 px but costs 4 mm MPJPE.
+- confidence_threshold = 0.5 (paper 0.9): BlazePose's visibility scores sit lower than ViTPose's;
+  0.9 throws away half-occluded points that triangulation still uses. Held-out +1.06 -> +0.85 px
+  (with virtual_2d), synthetic 19.5 -> 19.5 mm.
 Everything else (warm-up 20, clipping 0.1, 200 steps, virtual-view weights, η_virtual) is the paper's.
 """

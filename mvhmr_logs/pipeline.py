@@ -348,7 +348,7 @@ def _build_stages(
     )
     paths = {"checkpoint": options.checkpoint} if options.checkpoint is not None else {}
     backbone = make_backbone(options.backbone, body, device=device, **paths)
-    tta = tta_defaults(options.backbone)
+    tta = tta_defaults(options.backbone).with_table(options.tta)
     if options.steps is not None:
         tta = tta.with_overrides(steps=options.steps)
     return Pipeline(options, cameras, mode, device, body, detector, backbone, tta)

@@ -10,6 +10,7 @@ import pytest
 import rerun as rr
 from pipeline_scene import FRAMES, NO_PERSON, ONE_VIEW, write_scene
 
+from mvhmr_logs.errors import ConfigError
 from mvhmr_logs.export.options import ProcessOptions, load_options
 from mvhmr_logs.export.schema import coco17_names, metadata_keys, tracks_schema
 from mvhmr_logs.export.views import pixel_errors, project_into
@@ -171,6 +172,22 @@ def test_config_file_and_flags(tmp_path) -> None:
     opts = load_options(tmp_path / "x.mcap", {"steps": 7, "every": None}, cfg)
     assert opts.steps == 7 and opts.batch_frames == 3 and opts.cameras == ("cam01", "cam02")
     assert opts.rrd_images == "none" and opts.every == 1
+
+
+def test_config_file_tta_table(tmp_path) -> None:
+    from mvhmr_logs.config import tta_defaults
+
+    cfg = tmp_path / "run.toml"
+    cfg.write_text("steps = 5\n[tta]\nlr = 0.01\n[tta.weights]\nvirtual_2d = 0.0\nkp = 3\n")
+    opts = load_options(tmp_path / "x.mcap", {}, cfg)
+    assert opts.steps == 5 and opts.config()["tta"] == {"lr": 0.01, "weights": {"virtual_2d": 0.0, "kp": 3}}
+    tta = tta_defaults("blazepose-fit").with_table(opts.tta)
+    assert tta.lr == 0.01 and tta.weights.virtual_2d == 0.0 and tta.weights.kp == 3.0
+    assert tta.weights.con_pose == tta_defaults("blazepose-fit").weights.con_pose
+    for bad in ("[tta]\nlearning_rate = 1\n", "[tta.weights]\nkpp = 1\n", "[tta]\nweights = 3\n"):
+        cfg.write_text(bad)
+        with pytest.raises(ConfigError, match="run.toml"):
+            load_options(tmp_path / "x.mcap", {}, cfg)
 
 
 @pytest.mark.shared_data

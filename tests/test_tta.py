@@ -71,16 +71,17 @@ def test_batch_equals_per_frame(anny_body, scene, backbone, config, mode):
     together = run_tta(backbone, anny_body, batch, cfg, mode=mode)
     for f in range(batch.num_frames):
         alone = run_tta(backbone, anny_body, batch.select([f]), cfg, mode=mode)
-        # The fused geometry agrees to 1e-5 m. Frames never couple; the residue is float32 rounding:
-        # the body model's shape backward (BLAS GEMMs over the batch rows) is not bitwise
-        # batch-size invariant (~1 ulp at step 0), and Adam's normalised steps carry it forward,
-        # so rotation entries agree to a few 1e-5 and the loss sums to float32 noise.
-        np.testing.assert_allclose(alone.joints3d[0], together.joints3d[f], atol=1e-5)
-        np.testing.assert_allclose(alone.vertices[0], together.vertices[f], atol=1e-5)
-        np.testing.assert_allclose(alone.transl[0], together.transl[f], atol=1e-5)
-        np.testing.assert_allclose(alone.body_pose[0], together.body_pose[f], atol=5e-5)
-        np.testing.assert_allclose(alone.views_body_pose[0], together.views_body_pose[f], atol=5e-5)
-        np.testing.assert_allclose(alone.traces[0], together.traces[f], rtol=2e-4, atol=1e-5)
+        # Frames never couple (a coupling moves the fused body by millimetres); what is left is
+        # float32 rounding: the body model's backward (BLAS GEMMs over the batch rows) is not
+        # bitwise batch-size invariant (~1 ulp at step 0, how much depends on the CPU's kernels),
+        # and Adam's normalised steps amplify it where a gradient is near zero. Measured on two
+        # CPUs: up to 2e-5 m and 1e-4 in rotation entries after 25 steps; the bounds are 10x / 5x.
+        np.testing.assert_allclose(alone.joints3d[0], together.joints3d[f], atol=2e-4)
+        np.testing.assert_allclose(alone.vertices[0], together.vertices[f], atol=2e-4)
+        np.testing.assert_allclose(alone.transl[0], together.transl[f], atol=2e-4)
+        np.testing.assert_allclose(alone.body_pose[0], together.body_pose[f], atol=5e-4)
+        np.testing.assert_allclose(alone.views_body_pose[0], together.views_body_pose[f], atol=5e-4)
+        np.testing.assert_allclose(alone.traces[0], together.traces[f], rtol=2e-3, atol=1e-5)
 
 
 def _without_camera(frame, camera: str):
@@ -217,3 +218,35 @@ def test_first_step_is_scaled_by_the_warmup(anny_body, scene, backbone, config):
         r = run_tta(backbone, anny_body, batch, config.with_overrides(steps=1, warmup_steps=warmup))
         step = np.abs(r.views_transl[0] - t0).max()
         assert config.lr / warmup * 0.9 < step <= config.lr / warmup * 1.001, (warmup, step)
+
+
+def test_virtual_2d_fits_the_fused_body_to_every_calibrated_camera(anny_body, scene, backbone, config):
+    """Our calibrated L_virtual_2d: the fused body reprojects closer to the detections, and its
+    joints are no less accurate, than with the paper's virtual view alone; calibration-free ignores it."""
+    batch = build_batch(scene.frames, anny_body)
+    cfg = config.with_overrides(steps=80)
+    paper = run_tta(
+        backbone,
+        anny_body,
+        batch,
+        cfg.with_overrides(weights=dataclasses.replace(cfg.weights, virtual_2d=0.0)),
+    )
+    ours = run_tta(
+        backbone,
+        anny_body,
+        batch,
+        cfg.with_overrides(weights=dataclasses.replace(cfg.weights, virtual_2d=100.0)),
+    )
+    col = TERM_NAMES.index("virtual_2d")
+    assert (paper.traces[..., col] == 0).all() and (ours.traces[..., col] > 0).all()
+    assert ours.traces[:, -1, col].mean() < ours.traces[:, 0, col].mean()
+    assert np.nanmean(ours.reprojection_error_px) < 0.9 * np.nanmean(paper.reprojection_error_px)
+    assert _errors(ours, scene)[0] < _errors(paper, scene)[0] + 2.0
+    free = run_tta(
+        backbone,
+        anny_body,
+        batch.select([0]),
+        cfg.with_overrides(steps=5, weights=dataclasses.replace(cfg.weights, virtual_2d=100.0)),
+        mode="calibration-free",
+    )
+    assert (free.traces[..., col] == 0).all()

@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from mvhmr_logs.config import TTAConfig
 from mvhmr_logs.errors import ConfigError
 
 MODES = ("auto", "calibrated", "calibration-free")
@@ -61,6 +62,7 @@ class ProcessOptions:
     quiet: bool = False
     keep_parts: bool = False
     config_file: Path | None = None
+    tta: Mapping[str, Any] = field(default_factory=dict)  # TOML [tta]: TTAConfig overrides (config.py)
     fail_after_chunks: int | None = field(default=None, repr=False)  # tests: simulate a crash
 
     def __post_init__(self) -> None:
@@ -112,7 +114,7 @@ def load_options(
     input_path: Path, flags: Mapping[str, Any], config_file: Path | None = None
 ) -> ProcessOptions:
     """Defaults ← ``config_file`` (TOML, keys as flag names with ``-`` or ``_``, optionally under
-    ``[process]``) ← ``flags`` (only those not None)."""
+    ``[process]``; TTA settings under ``[tta]`` and ``[tta.weights]``) ← ``flags`` (only those not None)."""
     known = {f.name for f in dataclasses.fields(ProcessOptions)} - {"input", "fail_after_chunks"}
     values: dict[str, Any] = {}
     if config_file is not None:
@@ -122,7 +124,12 @@ def load_options(
             raise ConfigError(f"config file not found: {config_file}") from error
         except tomllib.TOMLDecodeError as error:
             raise ConfigError(f"{config_file}: not valid TOML ({error})") from error
+        tta_table = data.pop("tta", None)
         data = data.get("process", data)
+        if tta_table is not None:
+            if not isinstance(tta_table, Mapping):
+                raise ConfigError(f"{config_file}: [tta] must be a table")
+            values["tta"] = dict(tta_table)
         for key, value in data.items():
             name = key.replace("-", "_")
             name = {"start": "start_s", "end": "end_s", "out": "out_dir", "output": "out_dir"}.get(name, name)
@@ -134,6 +141,13 @@ def load_options(
         if value is not None:
             values[name] = _coerce(name, value)
     try:
-        return ProcessOptions(input=Path(input_path), **values)
+        options = ProcessOptions(input=Path(input_path), **values)
     except TypeError as error:
         raise ConfigError(f"invalid setting: {error}") from error
+    try:
+        TTAConfig().with_table(options.tta)  # unknown TTA settings fail here, before any work
+    except ConfigError as error:
+        raise ConfigError(f"{config_file}: {error}") from error
+    except TypeError as error:
+        raise ConfigError(f"{config_file}: invalid [tta] setting: {error}") from error
+    return options

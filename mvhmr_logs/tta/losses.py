@@ -56,7 +56,7 @@ VIEW_TERMS = (
     "reg_betas",
     "reg_vertice",
 )
-VIRTUAL_TERMS = ("virtual_orient", "virtual_pose", "virtual_betas", "virtual_vertice")
+VIRTUAL_TERMS = ("virtual_orient", "virtual_pose", "virtual_betas", "virtual_vertice", "virtual_2d")
 TERM_NAMES = VIEW_TERMS + VIRTUAL_TERMS
 GRAPHS = ("full", "star")
 
@@ -236,6 +236,25 @@ def view_losses(
     return torch.stack([terms[k] for k in VIEW_TERMS], dim=-1)
 
 
+def world_reprojection_term(
+    keypoints_world: torch.Tensor,
+    R: torch.Tensor,
+    t: torch.Tensor,
+    K: torch.Tensor,
+    uv: torch.Tensor,
+    weight: torch.Tensor,
+    scale: torch.Tensor,
+) -> torch.Tensor:
+    """One body's world points seen by every calibrated camera: Σ_views mean_points ‖Π(R X + t) − û‖₂ / scale.
+
+    ``keypoints_world`` ``[F, K, 3]`` metres; ``R`` ``[F, V, 3, 3]``, ``t`` ``[F, V, 3]`` world→camera;
+    ``K``, ``uv``, ``weight``, ``scale`` as in ``reprojection_term`` (``weight`` 0 for views without
+    extrinsics) → ``[F]``.
+    """
+    cam = torch.einsum("fvij,fkj->fvki", R, keypoints_world) + t[:, :, None, :]
+    return reprojection_term(cam, K, uv, weight, scale)
+
+
 def virtual_losses(
     virtual: BodyQuantities,
     views: BodyQuantities,
@@ -244,12 +263,19 @@ def virtual_losses(
     orient_mask: torch.Tensor,
     config: TTAConfig,
     calibrated: bool,
+    world_groups: list[tuple[str, str, torch.Tensor, torch.Tensor]] = (),
+    cameras: tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None = None,
+    kp_scale: torch.Tensor | None = None,
 ) -> torch.Tensor:
-    """L_virtual_con: the virtual view (index 0) against each present view j → ``[F, 4]`` (λ applied).
+    """L_virtual_con (+ our calibrated L_virtual_2d): the virtual view against each present view j
+    → ``[F, len(VIRTUAL_TERMS)]`` (λ applied).
 
     ``virtual``: orient ``[F, 3, 3]`` world (calibrated) or ``[F, V, 3, 3]`` per view
-    (calibration-free), pose ``[F, J, 3, 3]``, shape ``[F, S]``, verts ``[F, n, 3]``;
+    (calibration-free), pose ``[F, J, 3, 3]``, shape ``[F, S]``, verts ``[F, n, 3]``, and in
+    calibrated runs with ``weights.virtual_2d`` > 0 ``keypoints`` layout → ``[F, K, 3]`` world metres;
     ``views``: per-view quantities ``[F, V, ...]``, detached here so no gradient reaches them.
+    ``world_groups`` (layout, term, uv ``[F, V, K, 2]``, weight ``[F, V, K]`` zero on views without
+    extrinsics), ``cameras`` (R, t world→camera, K_cam) and ``kp_scale`` ``[F, V]`` px feed L_virtual_2d.
     """
     w = config.weights
     views = views.detached()
@@ -265,12 +291,21 @@ def virtual_losses(
         verts = to_target_term(virtual.verts[:, None].expand_as(views.verts), views.verts, m, vertex_dist)
     else:
         verts = torch.zeros_like(pose)
+    reproj = torch.zeros_like(pose)
+    if calibrated and w.virtual_2d > 0 and cameras is not None and virtual.keypoints:
+        R, t, K = cameras
+        for layout, term, uv, weight in world_groups:
+            if config.use_keypoints if term == "kp" else config.use_anatomical:
+                reproj = reproj + world_reprojection_term(
+                    virtual.keypoints[layout], R, t, K, uv, weight, kp_scale
+                )
     return torch.stack(
         [
             w.virtual_orient * orient,
             w.virtual_pose * pose,
             w.virtual_betas * shape,
             w.virtual_vertice * verts,
+            w.virtual_2d * reproj,
         ],
         dim=-1,
     )

@@ -123,6 +123,25 @@ class _Problem:
             if (config.use_keypoints if term == "kp" else config.use_anatomical)
         ]
         self.all_layouts = [layout for layout, _, _, _ in self.groups]
+        # Our calibrated L_virtual_2d: the virtual body, placed in the world at ``v_root``, seen by
+        # every camera with extrinsics.
+        self.virtual_2d = (
+            calibrated
+            and config.weights.virtual_2d > 0
+            and config.use_virtual_view
+            and config.init_strategy != "none"
+        )
+        has_ext = self.orient_mask[..., None].to(batch.kp_scale.dtype)
+        # One scale per frame (the mean box side over the calibrated views): every camera's pixel
+        # counts the same, as in triangulation, instead of a distant camera's pixel counting more.
+        n_ext = has_ext[..., 0].sum(1, keepdim=True).clamp_min(1.0)
+        frame_scale = (batch.kp_scale * has_ext[..., 0]).sum(1, keepdim=True) / n_ext
+        self.world_scale = frame_scale.expand_as(batch.kp_scale)
+        self.world_groups = [
+            (layout, term, uv, w * has_ext)
+            for layout, term, uv, w in self.groups
+            if layout in self.loss_layouts
+        ]
         needs_verts = config.use_consistency or config.use_regulariser or config.use_virtual_view
         if not needs_verts:
             self.vertex_ids: torch.Tensor | None | tuple = ()
@@ -163,23 +182,47 @@ class _Problem:
             root=out.joints[..., 0, :],
         )
 
-    def virtual(self, orient6: torch.Tensor, pose6: torch.Tensor, shape: torch.Tensor) -> BodyQuantities:
-        """The virtual view's body-frame vertices (identity orientation, zero translation)."""
+    def virtual(
+        self,
+        orient6: torch.Tensor,
+        pose6: torch.Tensor,
+        shape: torch.Tensor,
+        root: torch.Tensor | None = None,
+    ) -> BodyQuantities:
+        """The virtual view's body-frame vertices (identity orientation, zero translation) and, for
+        L_virtual_2d, its keypoints in the world with the root joint at ``root`` ``[F, 3]`` metres."""
         pose = sixd_to_rotmat(pose6)
+        orient = sixd_to_rotmat(orient6)
         F = pose.shape[0]
         verts = None
-        if self.vertex_ids != ():
+        keypoints: dict[str, torch.Tensor] = {}
+        with_kp = self.virtual_2d and root is not None
+        if self.vertex_ids != () or with_kp:
             eye = torch.eye(3, dtype=pose.dtype, device=pose.device).expand(F, 3, 3)
-            out = self.body(eye, pose, shape, None, rotation="rotmat", vertex_ids=self.vertex_ids)
-            verts = out.vertices - out.joints[:, :1, :]
-        orient = sixd_to_rotmat(orient6)
+            out = self.body(
+                eye,
+                pose,
+                shape,
+                None,
+                rotation="rotmat",
+                layouts=tuple(self.loss_layouts) if with_kp else (),
+                vertex_ids=self.vertex_ids,
+            )
+            root_body = out.joints[:, :1, :]
+            if out.vertices is not None:
+                verts = out.vertices - root_body
+            if with_kp:
+                keypoints = {
+                    name: (kp - root_body) @ orient.transpose(-1, -2) + root[:, None]
+                    for name, kp in out.keypoints.items()
+                }
         return BodyQuantities(
             orient=orient,
             orient_world=orient if self.calibrated else None,
             pose=pose,
             shape=shape,
             verts=verts,
-            keypoints={},
+            keypoints=keypoints,
         )
 
     def view_terms(self, q: BodyQuantities, q0: BodyQuantities) -> torch.Tensor:
@@ -204,7 +247,68 @@ class _Problem:
             orient_mask=self.orient_mask,
             config=self.config,
             calibrated=self.calibrated,
+            world_groups=self.world_groups,
+            cameras=(self.batch.R_world_to_cam, self.batch.t_world_to_cam, self.batch.K_cam),
+            kp_scale=self.world_scale,
         )
+
+    def observations(self, keypoints: dict[str, torch.Tensor]) -> tuple[torch.Tensor, ...]:
+        """Every group's observations against one body's points per frame: uv ``[F, V, K, 2]``,
+        weight ``[F, V, K]``, points ``[F, K, 3]`` (``keypoints`` layout → ``[F, K_layout, 3]``)."""
+        F, V = self.batch.num_frames, self.batch.num_views
+        obs = [(uv, w, keypoints[layout]) for layout, _, uv, w in self.groups]
+        dev, dt = self.batch.kp_scale.device, self.batch.kp_scale.dtype
+        if not obs:
+            return (
+                torch.zeros(F, V, 0, 2, device=dev, dtype=dt),
+                torch.zeros(F, V, 0, device=dev, dtype=dt),
+                torch.zeros(F, 0, 3, device=dev, dtype=dt),
+            )
+        return (
+            torch.cat([o[0] for o in obs], dim=2),
+            torch.cat([o[1] for o in obs], dim=2),
+            torch.cat([o[2] for o in obs], dim=1),
+        )
+
+    def world_translation(
+        self, points: torch.Tensor, uv: torch.Tensor, w: torch.Tensor, t_prior: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """The world translation ``[F, 3]`` that puts ``points`` ``[F, K, 3]`` (world frame, zero
+        translation) onto the observations of every camera with extrinsics, and whether it was solved."""
+        batch = self.batch
+        F, V, Kn = batch.num_frames, batch.num_views, points.shape[1]
+        R, tc, Kc = batch.R_world_to_cam, batch.t_world_to_cam, batch.K_cam
+        wm = w * self.orient_mask[..., None].to(w.dtype)
+        return solve_translation(
+            points[:, None].expand(F, V, Kn, 3).reshape(F, V * Kn, 3),
+            R[:, :, None].expand(F, V, Kn, 3, 3).reshape(F, V * Kn, 3, 3),
+            tc[:, :, None].expand(F, V, Kn, 3).reshape(F, V * Kn, 3),
+            rays_from_pixels(uv, Kc).reshape(F, V * Kn, 2),
+            wm.reshape(F, V * Kn),
+            Kc[..., 0, 0, None].expand(F, V, Kn).reshape(F, V * Kn),
+            t_prior,
+        )
+
+    def world_roots(self, q: BodyQuantities) -> torch.Tensor:
+        """Robust combination ``[F, 3]`` of the views' root joints moved to the world (calibrated)."""
+        R, tc = self.batch.R_world_to_cam, self.batch.t_world_to_cam
+        roots_world = (R.transpose(-1, -2) @ (q.root - tc)[..., None])[..., 0]
+        return robust_combination(roots_world, self.orient_mask)
+
+    def placed_root(
+        self, orient6: torch.Tensor, pose6: torch.Tensor, shape: torch.Tensor, q: BodyQuantities
+    ) -> torch.Tensor:
+        """World position ``[F, 3]`` of the root joint of the virtual body (calibrated) placed by
+        ``world_translation``; the starting point of L_virtual_2d's ``root``."""
+        orient, pose = sixd_to_rotmat(orient6), sixd_to_rotmat(pose6)
+        zero = torch.zeros(orient.shape[0], 3, dtype=shape.dtype, device=shape.device)
+        placed = self.body(
+            orient, pose, shape, zero, rotation="rotmat", layouts=tuple(self.all_layouts), vertex_ids=()
+        )
+        uv, w, P = self.observations(dict(placed.keypoints))
+        root0 = placed.joints[:, 0]
+        transl, _ = self.world_translation(P, uv, w, self.world_roots(q) - root0)
+        return root0 + transl
 
     def reprojection_px(self, keypoints_cam: dict[str, torch.Tensor], K: torch.Tensor) -> torch.Tensor:
         """Mean pixel error ``[F, V]`` over kept observations of every group (NaN where none)."""
@@ -299,7 +403,12 @@ def run_tta(
     v_orient = vinit.orient_6d.clone().requires_grad_(use_virtual and "orient" in comps)
     v_pose = vinit.pose_6d.clone().requires_grad_(use_virtual and "pose" in comps)
     v_shape = vinit.shape.clone().requires_grad_(use_virtual and "shape" in comps)
-    v_params = [p for p in (v_orient, v_pose, v_shape) if p.requires_grad]
+    v_root = None
+    if prob.virtual_2d:
+        with torch.no_grad():
+            v_root = prob.placed_root(v_orient, v_pose, v_shape, q0)
+        v_root.requires_grad_(T > 0)
+    v_params = [p for p in (v_orient, v_pose, v_shape, v_root) if p is not None and p.requires_grad]
 
     view_params = list(params.values())
     opt = torch.optim.Adam(view_params, lr=config.lr) if view_params and T > 0 else None
@@ -319,7 +428,7 @@ def run_tta(
         if not last:
             traces[:, it, :n_view] = lv.detach()
         if opt_v is not None and it >= 1:
-            lvi = prob.virtual_terms(prob.virtual(v_orient, v_pose, v_shape), q)
+            lvi = prob.virtual_terms(prob.virtual(v_orient, v_pose, v_shape, v_root), q)
             traces[:, it - 1, n_view:] = lvi.detach()
             loss = lvi.sum() if loss is None else loss + lvi.sum()
         if loss is None:
@@ -348,7 +457,7 @@ def run_tta(
         qT = prob.views(state_T, prob.all_layouts)
         lv_T = prob.view_terms(qT, q0)
         if use_virtual:
-            lvi_T = prob.virtual_terms(prob.virtual(v_orient, v_pose, v_shape), qT)
+            lvi_T = prob.virtual_terms(prob.virtual(v_orient, v_pose, v_shape, v_root), qT)
             orient6, pose6, shape = v_orient.detach(), v_pose.detach(), v_shape.detach()
         else:
             lvi_T = torch.zeros(F, len(VIRTUAL_TERMS), device=device)
@@ -365,7 +474,9 @@ def run_tta(
             orient6, pose6, shape = fused.orient_6d, fused.pose_6d, fused.shape
         loss_final = lv_T.sum(-1) + lvi_T.sum(-1)
         views_err = prob.reprojection_px(qT.keypoints, batch.K_view)
-        out = _finalise(prob, qT, orient6, pose6, shape, reference_camera)
+        out = _finalise(
+            prob, qT, orient6, pose6, shape, reference_camera, None if v_root is None else v_root.detach()
+        )
 
     frame_names = out.pop("frame_of_reference")
     host = {k: v.detach().cpu().numpy() if isinstance(v, torch.Tensor) else v for k, v in out.items()}
@@ -414,8 +525,12 @@ def _finalise(
     pose6: torch.Tensor,
     shape: torch.Tensor,
     reference_camera: str | None,
+    root: torch.Tensor | None = None,
 ) -> dict:
-    """The fused body in its output frame: orientation, translation solve, joints, mesh, reprojection."""
+    """The fused body in its output frame: orientation, translation solve, joints, mesh, reprojection.
+
+    ``root`` ``[F, 3]`` world metres: the optimised root position of L_virtual_2d, the starting
+    point of the (calibrated) translation solve; else the views' robust root position is."""
     batch, body = prob.batch, prob.body
     F, V = batch.num_frames, batch.num_views
     ar = torch.arange(F, device=shape.device)
@@ -433,30 +548,13 @@ def _finalise(
     placed = body(orient, pose, shape, zero, rotation="rotmat", layouts=layouts, vertex_ids=())
     root0 = placed.joints[:, 0]
 
-    obs = [(uv, w, placed.keypoints[layout]) for layout, _, uv, w in prob.groups]
-    if obs:
-        uv = torch.cat([o[0] for o in obs], dim=2)  # [F, V, K, 2]
-        w = torch.cat([o[1] for o in obs], dim=2)  # [F, V, K]
-        P = torch.cat([o[2] for o in obs], dim=1)  # [F, K, 3]
-    else:
-        uv = torch.zeros(F, V, 0, 2, device=shape.device)
-        w = torch.zeros(F, V, 0, device=shape.device)
-        P = torch.zeros(F, 0, 3, device=shape.device)
+    uv, w, P = prob.observations(dict(placed.keypoints))  # [F, V, K, 2], [F, V, K], [F, K, 3]
     Kn = P.shape[1]
     if prob.calibrated:
         R, tc, Kc = batch.R_world_to_cam, batch.t_world_to_cam, batch.K_cam
-        roots_world = (R.transpose(-1, -2) @ (qT.root - tc)[..., None])[..., 0]
-        t_prior = robust_combination(roots_world, prob.orient_mask) - root0
+        prior_root = prob.world_roots(qT) if root is None else root
+        transl, solved = prob.world_translation(P, uv, w, prior_root - root0)
         wm = w * prob.orient_mask[..., None].to(w.dtype)
-        transl, solved = solve_translation(
-            P[:, None].expand(F, V, Kn, 3).reshape(F, V * Kn, 3),
-            R[:, :, None].expand(F, V, Kn, 3, 3).reshape(F, V * Kn, 3, 3),
-            tc[:, :, None].expand(F, V, Kn, 3).reshape(F, V * Kn, 3),
-            rays_from_pixels(uv, Kc).reshape(F, V * Kn, 2),
-            wm.reshape(F, V * Kn),
-            Kc[..., 0, 0, None].expand(F, V, Kn).reshape(F, V * Kn),
-            t_prior,
-        )
         X = P + transl[:, None]
         cam_pts = (R[:, :, None] @ X[:, None, :, :, None])[..., 0] + tc[:, :, None]  # [F, V, K, 3]
         err = _pixel_error(cam_pts, Kc, uv, wm)
