@@ -146,6 +146,9 @@ parameters (its own state), not a learned token, so the paper's CameraHMR column
   minus plain DLT's, goes +1.43 -> +1.06 px; synthetic MPJPE 19.7 -> 19.5 mm. 300 or 1000 gain nothing
   more on the real recording and cost 1.4 / 2.4 mm on the synthetic one; dropping the virtual view's
   consistency terms altogether (a plain multi-view fit) reaches +0.4 px but costs 4 mm MPJPE.
+  `mvhmr-logs demo` (rendered images, real BlazePose, ground truth): MPJPE / PA-MPJPE 41.1 / 21.0 mm
+  with the paper's virtual view, 27.0 / 20.1 with virtual_2d = 100, 25.7 / 18.3 with confidence 0.5 too
+  (confidence 0.5 alone: 37.8 / 18.2).
 - confidence_threshold = 0.5 (paper 0.9): BlazePose's visibility scores sit lower than ViTPose's;
   0.9 throws away half-occluded points that triangulation still uses. Held-out +1.06 -> +0.85 px
   (with virtual_2d), synthetic 19.5 -> 19.5 mm.
