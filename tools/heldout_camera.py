@@ -11,9 +11,23 @@ For each camera C of a calibrated recording in turn:
    DLT (confidence-weighted, undistorted pixels) and project those into C.
 
 Reports, per held-out camera, the median over frame sets of the per-frame-set
-median pixel error, for both, and how many frame sets got a track row.
+median pixel error, for both, and how many frame sets got a track row; then the
+same over the 12 body joints only (shoulders to ankles, no face points), and
+per joint the median error over all held-out cameras and frame sets.
+
+Why the body-joint figure: a detector's face points are partly view-dependent
+guesses (BlazePose places an ear it cannot see near the head's silhouette), so
+their DLT lands inside the head, where no body surface is; triangulation
+reproduces such biases in an unseen view, a body model cannot.
 
     python tools/heldout_camera.py ../shared/data/pose2sim_single_foxglove.mcap --out heldout/ [--steps N]
+
+Measured on that recording (all 100 frame sets, defaults, 2 CPU cores, 2026-12-17), median px,
+tracks / DLT of the other three: all 17 COCO joints cam01 13.84 / 13.44, cam02 7.42 / 6.83,
+cam03 15.74 / 14.86, cam04 9.29 / 7.84 (before the calibrated L_virtual_2d term: 14.85, 7.87,
+15.95, 10.16); body joints only 12.60 / 12.70, 6.71 / 6.38, 16.52 / 14.89, 7.92 / 7.16. A track
+row for every frame set. The joints furthest behind DLT are the left ear (13.0 / 9.3), the left
+shoulder (10.6 / 8.2) and the right knee (11.7 / 9.1); the hips are ahead (11.2 / 12.3, 10.6 / 13.0).
 """
 
 from __future__ import annotations
@@ -31,13 +45,14 @@ from mvhmr_logs.body.keypoints import COCO17, get_layout
 from mvhmr_logs.detect import make_detector
 from mvhmr_logs.detect.selection import SubjectSelector
 from mvhmr_logs.export.options import ProcessOptions
-from mvhmr_logs.export.views import pixel_errors, project_into
+from mvhmr_logs.export.views import project_into
 from mvhmr_logs.geometry.projection import camera_tensors, undistort_pixels
 from mvhmr_logs.geometry.triangulation import triangulate
 from mvhmr_logs.ingest import IngestOptions, open_recording
 from mvhmr_logs.pipeline import process
 
 MIN_CONFIDENCE = 0.5
+FACE = ("nose", "left_eye", "right_eye", "left_ear", "right_ear")
 
 
 def detections_all_views(
@@ -109,7 +124,9 @@ def main() -> None:
         f"detections: {len(dets)} frame sets, layout {layout}, {len(det_idx)} COCO joints compared "
         f"({time.perf_counter() - t0:.1f} s)"
     )
-    table = {}
+    body_mask = np.array([COCO17[i] not in FACE for i in coco_idx])
+    table, body_table = {}, {}
+    per_joint_ours, per_joint_dlt = [], []
     for held in sorted(cameras):
         others = tuple(c for c in sorted(cameras) if c != held)
         out = args.out / f"without_{held}"
@@ -131,7 +148,7 @@ def main() -> None:
         tracks = pq.read_table(out / "tracks.parquet")
         names = json.loads(tracks.schema.metadata[b"joint_names"])
         joint_idx = [names.index(COCO17[i]) for i in coco_idx]
-        ours, dlt = [], []
+        ours, dlt, ours_body, dlt_body = [], [], [], []
         rows = {r["frame_index"]: r for r in tracks.to_pylist()}
         for frame, views in dets.items():
             observed = views.get(held)
@@ -140,14 +157,11 @@ def main() -> None:
             observed = observed[det_idx]
             if frame in rows:
                 joints = np.asarray(rows[frame]["joints3d"])[joint_idx]
-                e = pixel_errors(project_into(cameras[held], joints, "world"), observed, MIN_CONFIDENCE)
-                if e.size:
-                    ours.append(float(np.median(e)))
+                uv = project_into(cameras[held], joints, "world")
+                _collect(uv, observed, body_mask, ours, ours_body, per_joint_ours)
             uv = dlt_into(held, cameras, views, det_idx)
             if uv is not None:
-                e = pixel_errors(uv, observed, MIN_CONFIDENCE)
-                if e.size:
-                    dlt.append(float(np.median(e)))
+                _collect(uv, observed, body_mask, dlt, dlt_body, per_joint_dlt)
         n_sets = sum(1 for v in dets.values() if any(c != held for c in v))
         table[held] = {
             "tracks_median_px": round(float(np.median(ours)), 2) if ours else None,
@@ -158,18 +172,63 @@ def main() -> None:
             "framesets": n_sets,
             "process_s": round(time.perf_counter() - t1, 1),
         }
-        print(held, table[held], flush=True)
+        body_table[held] = {
+            "tracks_median_px": round(float(np.median(ours_body)), 2) if ours_body else None,
+            "dlt_median_px": round(float(np.median(dlt_body)), 2) if dlt_body else None,
+        }
+        print(held, table[held], "body joints:", body_table[held], flush=True)
     args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "heldout.json").write_text(json.dumps(table, indent=2))
+    joints = {
+        COCO17[i]: {
+            "tracks_median_px": _nanmedian([row[k] for row in per_joint_ours]),
+            "dlt_median_px": _nanmedian([row[k] for row in per_joint_dlt]),
+        }
+        for k, i in enumerate(coco_idx)
+    }
+    summary = {"coco17": table, "body_joints": body_table, "per_joint": joints}
+    (args.out / "heldout.json").write_text(json.dumps(summary, indent=2))
     print(
-        "| held-out camera | tracks (median px) | DLT of the other 3 (median px) | track rows / frame sets |"
+        "| held-out camera | tracks (median px) | DLT of the other 3 (median px) "
+        "| body joints: tracks / DLT | track rows / frame sets |"
     )
-    print("|---|---|---|---|")
+    print("|---|---|---|---|---|")
     for cam, r in table.items():
+        b = body_table[cam]
         print(
             f"| {cam} | {r['tracks_median_px']} | {r['dlt_median_px']} "
-            f"| {r['track_rows']} / {r['framesets']} |"
+            f"| {b['tracks_median_px']} / {b['dlt_median_px']} | {r['track_rows']} / {r['framesets']} |"
         )
+    print("| joint | tracks (median px) | DLT (median px) |")
+    print("|---|---|---|")
+    for name, r in joints.items():
+        print(f"| {name} | {r['tracks_median_px']} | {r['dlt_median_px']} |")
+    print(json.dumps(summary))
+
+
+def _collect(
+    uv: np.ndarray | None,
+    observed: np.ndarray,
+    body_mask: np.ndarray,
+    all_out: list[float],
+    body_out: list[float],
+    per_joint: list[np.ndarray],
+) -> None:
+    """Append one frame set's median error over all compared joints, over the body joints, and
+    its per-joint errors (NaN where not observed)."""
+    if uv is None:
+        return
+    keep = (observed[:, 2] >= MIN_CONFIDENCE) & np.all(np.isfinite(uv), axis=1)
+    err = np.where(keep, np.linalg.norm(uv - observed[:, :2], axis=1), np.nan)
+    if keep.any():
+        all_out.append(float(np.nanmedian(err)))
+    if (keep & body_mask).any():
+        body_out.append(float(np.nanmedian(err[body_mask])))
+    per_joint.append(err)
+
+
+def _nanmedian(values: list[float]) -> float | None:
+    x = np.asarray(values, dtype=np.float64)
+    return round(float(np.nanmedian(x)), 2) if np.isfinite(x).any() else None
 
 
 if __name__ == "__main__":
