@@ -16,7 +16,8 @@ import pyarrow as pa
 
 from mvhmr_logs.errors import ConfigError
 
-SCHEMA_FILE = Path(__file__).resolve().parents[2] / "schemas" / "tracks.schema.json"
+# mvhmr_logs/schemas links to the repository's schemas/ and is installed with the package.
+SCHEMA_FILE = Path(__file__).resolve().parents[1] / "schemas" / "tracks.schema.json"
 
 _PRIMITIVES = {
     "int32": pa.int32(),
