@@ -31,7 +31,9 @@ starts. The consistency graph is either ``full`` (sum over ordered pairs
 against the arithmetic mean of the present views, the supplementary's O(N)
 variant). The virtual-view terms compare the virtual view with each present
 view and are built from detached per-view quantities, so their gradient
-reaches only the virtual view.
+reaches only the virtual view. Our calibrated ``virtual_2d`` term is the 2D
+reprojection above for the virtual body placed in the world, summed over every
+camera with extrinsics, with one box scale per frame.
 """
 
 from __future__ import annotations
