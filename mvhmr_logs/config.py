@@ -151,6 +151,7 @@ parameters (its own state), not a learned token, so the paper's CameraHMR column
   (confidence 0.5 alone: 37.8 / 18.2).
 - confidence_threshold = 0.5 (paper 0.9): BlazePose's visibility scores sit lower than ViTPose's;
   0.9 throws away half-occluded points that triangulation still uses. Held-out +1.06 -> +0.85 px
-  (with virtual_2d), synthetic 19.5 -> 19.5 mm.
+  (with virtual_2d), synthetic MPJPE 19.5 -> 19.5 mm but MPVPE 24.4 -> 28.2 mm (the simulated
+  low-confidence points are noisier than BlazePose's; the demo's real detector gains from it).
 Everything else (warm-up 20, clipping 0.1, 200 steps, virtual-view weights, η_virtual) is the paper's.
 """

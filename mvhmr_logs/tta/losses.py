@@ -38,7 +38,7 @@ camera with extrinsics, with one box scale per frame.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import torch
@@ -265,7 +265,7 @@ def virtual_losses(
     orient_mask: torch.Tensor,
     config: TTAConfig,
     calibrated: bool,
-    world_groups: list[tuple[str, str, torch.Tensor, torch.Tensor]] = (),
+    world_groups: Sequence[tuple[str, str, torch.Tensor, torch.Tensor]] = (),
     cameras: tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None = None,
     kp_scale: torch.Tensor | None = None,
 ) -> torch.Tensor:
