@@ -45,7 +45,7 @@ from mvhmr_logs.body.keypoints import COCO17, get_layout
 from mvhmr_logs.detect import make_detector
 from mvhmr_logs.detect.selection import SubjectSelector
 from mvhmr_logs.export.options import ProcessOptions
-from mvhmr_logs.export.views import project_into
+from mvhmr_logs.export.views import point_errors, project_into
 from mvhmr_logs.geometry.projection import camera_tensors, undistort_pixels
 from mvhmr_logs.geometry.triangulation import triangulate
 from mvhmr_logs.ingest import IngestOptions, open_recording
@@ -217,8 +217,8 @@ def _collect(
     its per-joint errors (NaN where not observed)."""
     if uv is None:
         return
-    keep = (observed[:, 2] >= MIN_CONFIDENCE) & np.all(np.isfinite(uv), axis=1)
-    err = np.where(keep, np.linalg.norm(uv - observed[:, :2], axis=1), np.nan)
+    err = point_errors(uv, observed, MIN_CONFIDENCE)
+    keep = np.isfinite(err)
     if keep.any():
         all_out.append(float(np.nanmedian(err)))
     if (keep & body_mask).any():

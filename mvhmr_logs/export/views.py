@@ -32,13 +32,28 @@ def project_into(
     return uv
 
 
-def pixel_errors(predicted: np.ndarray, observed: np.ndarray, min_confidence: float = 0.5) -> np.ndarray:
-    """Distances (M,) px between ``predicted`` (N, 2) and ``observed`` (N, 3: x, y, confidence),
-    over the points whose confidence is at least ``min_confidence`` and whose prediction is finite."""
+def _distances(
+    predicted: np.ndarray, observed: np.ndarray, min_confidence: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Per-point distance (N,) px, and which points count (confidence ≥ ``min_confidence``, finite)."""
     predicted = np.asarray(predicted, dtype=np.float64)
     observed = np.asarray(observed, dtype=np.float64)
     keep = (observed[:, 2] >= min_confidence) & np.all(np.isfinite(predicted), axis=1)
-    return np.linalg.norm(predicted[keep] - observed[keep, :2], axis=1)
+    return np.linalg.norm(predicted - observed[:, :2], axis=1), keep
+
+
+def point_errors(predicted: np.ndarray, observed: np.ndarray, min_confidence: float = 0.5) -> np.ndarray:
+    """Distance (N,) px of each point of ``predicted`` (N, 2) to ``observed`` (N, 3: x, y, confidence);
+    NaN where the confidence is below ``min_confidence`` or the prediction is not finite."""
+    dist, keep = _distances(predicted, observed, min_confidence)
+    return np.where(keep, dist, np.nan)
+
+
+def pixel_errors(predicted: np.ndarray, observed: np.ndarray, min_confidence: float = 0.5) -> np.ndarray:
+    """Distances (M,) px between ``predicted`` (N, 2) and ``observed`` (N, 3: x, y, confidence),
+    over the points whose confidence is at least ``min_confidence`` and whose prediction is finite."""
+    dist, keep = _distances(predicted, observed, min_confidence)
+    return dist[keep]
 
 
 def reproject_all(
