@@ -61,6 +61,11 @@ class TTAConfig:
     use_virtual_view: bool = True
     vertex_subset: int = 256  # vertices compared by the vertex terms (fixed subset); 0 = full mesh
     views: tuple[str, ...] | None = None  # the "views used" ablation: camera names kept (None = all)
+    # Ours, not the paper's (tta/landmarks.py; calibrated runs only): refit the detector's keypoint
+    # definitions from a first fit of ``landmark_frames`` frame sets spread over the run, ridge in m².
+    landmark_calibration: bool = False
+    landmark_frames: int = 32
+    landmark_ridge: float = 1e-4
 
     def with_overrides(self, **changes: object) -> TTAConfig:
         unknown = set(changes) - {f.name for f in dataclasses.fields(self)}
@@ -117,6 +122,7 @@ BLAZEPOSE_FIT_TTA: TTAConfig = dataclasses.replace(
     component="params",
     lr=3e-2,
     confidence_threshold=0.5,
+    landmark_calibration=True,
     weights=dataclasses.replace(
         PAPER_TTA_DEFAULTS["camerahmr"].weights,
         kp=1e2,

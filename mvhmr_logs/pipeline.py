@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import itertools
 import json
 import time
 from collections.abc import Iterator, Sequence
@@ -37,6 +38,10 @@ from mvhmr_logs.types import BodyTrackRow, CameraModel, Detections, FrameSet, La
 
 MIN_KEYPOINT_CONFIDENCE = 0.5
 MIN_CONFIDENT_KEYPOINTS = 6  # a view "sees" the subject with at least this many confident keypoints
+
+
+LANDMARKS_FILE = "landmarks.json"  # the run's landmark self-calibration, reused on resume
+LANDMARK_MIN_STEPS = 100  # TTA steps of the fit the calibration learns from, whatever --steps says
 
 
 class SimulatedCrash(RuntimeError):
@@ -132,6 +137,56 @@ class Pipeline:
         self, framesets: Sequence[FrameSet], stats: RunStats, timer: _Timer, want_images: bool
     ) -> tuple[list[BodyTrackRow], list[TraceRows], list[FrameVisual], Any]:
         """Rows, loss traces and visuals of one chunk (frames with no usable subject give nothing)."""
+        kept_fs, kept_det, all_det, images = self._detect(framesets, stats, timer, want_images)
+        rows: list[BodyTrackRow] = []
+        traces: list[TraceRows] = []
+        results = self._estimate_and_fuse(kept_fs, kept_det, stats, timer) if kept_fs else []
+        fused: dict[int, tuple[Any, int]] = {}
+        for group, result in results:
+            group_rows, group_traces = self._rows(group, result, stats)
+            rows += group_rows
+            traces += group_traces
+            fused.update({int(result.frame_indices[f]): (result, f) for f in range(result.num_frames)})
+        visuals = self._visuals(framesets, all_det, images, fused)
+        return rows, traces, visuals, (results[0][1] if results else None)
+
+    def calibrate_landmarks(self, framesets: Sequence[FrameSet], timer: _Timer) -> Any:
+        """Fit ``framesets`` (a sample spread over the run), redefine the detector's keypoints where the
+        cameras triangulate them (tta/landmarks.py) and use the new definitions from now on. Returns
+        the ``LandmarkCalibration``, or None when the sample gives too little to calibrate on."""
+        from mvhmr_logs.tta.landmarks import apply_landmarks, calibrate_landmarks, triangulated_targets
+
+        scratch = RunStats()
+        kept_fs, kept_det, _, _ = self._detect(framesets, scratch, timer, want_images=False)
+        self._selector = None  # the run's own subject tracking starts afresh
+        # an unconverged first fit would teach its own errors as landmark offsets
+        fit = self.tta_config.with_overrides(steps=max(self.tta_config.steps, LANDMARK_MIN_STEPS))
+        results = self._estimate_and_fuse(kept_fs, kept_det, scratch, timer, fit) if kept_fs else []
+        if not results:
+            return None
+        result = max((r for _, r in results), key=lambda r: r.num_frames)  # one, unless frames failed
+        by_index = {d.frame_index: d for d in kept_det}
+        dets = [by_index[int(i)] for i in result.frame_indices]
+        layout = next((p.layout for d in dets for c in d.per_camera if (p := d.subject(c))), None)
+        if layout is None or layout not in self.body_model.layouts():
+            return None
+        views = [v for v in result.view_names if self.cameras[v].has_extrinsics]
+        targets = triangulated_targets(
+            dets, self.cameras, views, layout, self.tta_config.confidence_threshold
+        )
+        skeleton = result.joints3d[:, -(self.body_model.num_body_joints + 1) :]
+        calibration = calibrate_landmarks(
+            self.body_model, result.vertices, skeleton, targets, layout, self.tta_config.landmark_ridge
+        )
+        if calibration is not None:
+            apply_landmarks(self.body_model, calibration)
+        return calibration
+
+    def _detect(
+        self, framesets: Sequence[FrameSet], stats: RunStats, timer: _Timer, want_images: bool
+    ) -> tuple[list[FrameSet], list[Detections], dict[int, Detections], dict[int, dict[str, np.ndarray]]]:
+        """Detection and subject selection; the frame sets (and their detections) seen in enough views,
+        every frame set's detections and, with ``want_images``, its decoded images."""
         kept_fs: list[FrameSet] = []
         kept_det: list[Detections] = []
         images: dict[int, dict[str, np.ndarray]] = {}
@@ -157,20 +212,15 @@ class Pipeline:
             per_camera = {c: (det.per_camera[c] if c in seen else ()) for c in det.per_camera}
             kept_fs.append(fs)
             kept_det.append(Detections(frame_index=det.frame_index, per_camera=per_camera))
-        rows: list[BodyTrackRow] = []
-        traces: list[TraceRows] = []
-        results = self._estimate_and_fuse(kept_fs, kept_det, stats, timer) if kept_fs else []
-        fused: dict[int, tuple[Any, int]] = {}
-        for group, result in results:
-            group_rows, group_traces = self._rows(group, result, stats)
-            rows += group_rows
-            traces += group_traces
-            fused.update({int(result.frame_indices[f]): (result, f) for f in range(result.num_frames)})
-        visuals = self._visuals(framesets, all_det, images, fused)
-        return rows, traces, visuals, (results[0][1] if results else None)
+        return kept_fs, kept_det, all_det, images
 
     def _estimate_and_fuse(
-        self, framesets: list[FrameSet], detections: list[Detections], stats: RunStats, timer: _Timer
+        self,
+        framesets: list[FrameSet],
+        detections: list[Detections],
+        stats: RunStats,
+        timer: _Timer,
+        config: TTAConfig | None = None,
     ) -> list[tuple[list[FrameSet], Any]]:
         """Backbone + TTA on the whole chunk; if a frame makes that fail (a user-level input problem),
         frame by frame, skipping (and counting) the frames that fail."""
@@ -178,14 +228,14 @@ class Pipeline:
             with timer("backbone"):
                 estimates = self.backbone.estimate_batch(framesets, detections)
             with timer("tta"):
-                return [(framesets, self._fuse(framesets, detections, estimates))]
+                return [(framesets, self._fuse(framesets, detections, estimates, config or self.tta_config))]
         except InputError:
             if len(framesets) == 1:
                 raise
         out = []
         for fs, det in zip(framesets, detections, strict=True):
             try:
-                out += self._estimate_and_fuse([fs], [det], stats, timer)
+                out += self._estimate_and_fuse([fs], [det], stats, timer, config)
             except InputError as error:
                 stats.skip(f"estimate failed: {str(error)[:120]}")
         return out
@@ -195,6 +245,7 @@ class Pipeline:
         framesets: Sequence[FrameSet],
         detections: Sequence[Detections],
         estimates: Sequence[Sequence[Any]],
+        config: TTAConfig,
     ) -> Any:
         from mvhmr_logs.tta import run_tta
         from mvhmr_logs.tta.batch import build_batch
@@ -212,7 +263,7 @@ class Pipeline:
             self.backbone,
             self.body_model,
             batch,
-            self.tta_config,
+            config,
             mode=self.mode,
             device=self.device,
             reference_camera=reference,
@@ -376,6 +427,7 @@ def process(options: ProcessOptions, progress: Any = None) -> ProcessResult:
 
             shutil.rmtree(out / name, ignore_errors=True)
         (out / "run.rrd").unlink(missing_ok=True)
+        (out / LANDMARKS_FILE).unlink(missing_ok=True)
         run_json.unlink(missing_ok=True)
     elif run_json.exists() and not tracks_parts.exists():
         previous = json.loads(run_json.read_text())
@@ -450,6 +502,7 @@ def process(options: ProcessOptions, progress: Any = None) -> ProcessResult:
     chunk_index = len(finished)
     this_run = RunStats()
     timer = _Timer(this_run)
+    landmarks = _landmarks(stages, options, ingest, total, out / LANDMARKS_FILE, bool(finished), say)
     for chunk in _chunks(rec.iter_framesets(), options.batch_frames, resumed_after, this_run, timer):
         stats = RunStats()
         ctimer = _Timer(stats)
@@ -496,7 +549,7 @@ def process(options: ProcessOptions, progress: Any = None) -> ProcessResult:
             input_path=options.input,
             stats=totals,
             status="running",
-            extra=_extra(mode, device, rec, summary, tracks, resumed_after),
+            extra=_extra(mode, device, rec, summary, tracks, resumed_after, landmarks),
         )
         if options.fail_after_chunks is not None and chunk_index >= options.fail_after_chunks:
             raise SimulatedCrash(f"simulated crash after {chunk_index} chunk(s)")
@@ -517,15 +570,70 @@ def process(options: ProcessOptions, progress: Any = None) -> ProcessResult:
         input_path=options.input,
         stats=totals,
         status="complete",
-        extra=_extra(mode, device, rec, summary, tracks, resumed_after),
+        extra=_extra(mode, device, rec, summary, tracks, resumed_after, landmarks),
     )
     return ProcessResult(out, run, resumed_after)
 
 
+def _landmarks(
+    stages: Pipeline,
+    options: ProcessOptions,
+    ingest: IngestOptions,
+    total: Any,
+    path: Path,
+    resuming: bool,
+    say: Any,
+) -> dict[str, Any] | None:
+    """The run's landmark self-calibration (tta/landmarks.py), for run.json: computed from
+    ``landmark_frames`` frame sets spread evenly over the run and saved to ``path``, or, when
+    resuming, the one saved there. None where the run does not calibrate."""
+    from mvhmr_logs.tta.landmarks import LandmarkCalibration, apply_landmarks
+
+    config = stages.tta_config
+    views = [c for c in stages.cameras if config.views is None or c in config.views]
+    if stages.mode != "calibrated" or not config.landmark_calibration:
+        return None
+    if sum(stages.cameras[c].has_extrinsics for c in views) < 2:
+        return None
+    if resuming:  # the finished chunks were fitted with the saved calibration, or with none
+        if not path.exists():
+            return None
+        calibration = LandmarkCalibration.load(path)
+        apply_landmarks(stages.body_model, calibration)
+        say(f"landmark calibration: the one in {path} ({len(calibration.terms)} points)")
+        return {**calibration.to_json(), "source": str(path)}
+    n = max(1, config.landmark_frames)
+    stride = max(1, total // n) if isinstance(total, int) else 1
+    sample = open_recording(options.input, dataclasses.replace(ingest, every=ingest.every * stride))
+    t0 = time.perf_counter()
+    framesets = list(itertools.islice(sample.iter_framesets(), n))
+    calibration = stages.calibrate_landmarks(framesets, _Timer(RunStats()))
+    seconds = time.perf_counter() - t0
+    if calibration is None:
+        say("landmark calibration: too few frame sets see the subject; keeping the model's keypoints")
+        return {"points": 0, "seconds": round(seconds, 2)}
+    calibration.save(path)
+    shifts = sorted(calibration.shift_mm.values())
+    say(
+        f"landmark calibration: {len(calibration.terms)} points from {calibration.frames} frame sets, "
+        f"median shift {shifts[len(shifts) // 2]:.0f} mm ({seconds:.0f} s)"
+    )
+    return {**calibration.to_json(), "seconds": round(seconds, 2), "source": str(path)}
+
+
 def _extra(
-    mode: str, device: str, rec: Any, summary: dict[str, Any], tracks: TracksWriter, resumed_after: int | None
+    mode: str,
+    device: str,
+    rec: Any,
+    summary: dict[str, Any],
+    tracks: TracksWriter,
+    resumed_after: int | None,
+    landmarks: dict[str, Any] | None,
 ) -> dict[str, Any]:
     return {
+        "landmark_calibration": None
+        if landmarks is None
+        else {k: v for k, v in landmarks.items() if k != "terms"},
         "rerun": {"application_id": APPLICATION_ID, "recording_id": _recording_id(Path(rec.path))},
         "mode": mode,
         "device": device,

@@ -15,6 +15,7 @@ import numpy as np
 import torch
 
 from mvhmr_logs.body.base import BodyModel
+from mvhmr_logs.body.keypoints import get_layout
 from mvhmr_logs.geometry.projection import look_at
 from mvhmr_logs.geometry.rotations import axis_angle_to_rotmat
 from mvhmr_logs.ingest.writer import FoxgloveMcapWriter
@@ -79,17 +80,28 @@ def project(camera: CameraModel, X: np.ndarray) -> np.ndarray:
     return project_into(camera, X, "world")
 
 
-def write_scene(path: Path, body: BodyModel, seed: int = 0) -> dict:
-    """Write the recording; returns ground truth: cameras and per-frame world coco17 keypoints."""
+def write_scene(
+    path: Path,
+    body: BodyModel,
+    seed: int = 0,
+    frames: int = FRAMES,
+    moved: dict[str, np.ndarray] | None = None,
+) -> dict:
+    """Write the recording; returns ground truth: cameras and per-frame world coco17 keypoints.
+
+    ``moved``: point name → a world offset (m) the "detector" adds to that point in every frame (a
+    detector that defines the point differently from the body model)."""
     rng = np.random.default_rng(seed)
     cams = ring_cameras()
     truth = {"cameras": cams, "coco17": {}}
     with FoxgloveMcapWriter(path) as writer:
         writer.write_camera_extrinsics(list(cams.values()), T0_NS - 5_000_000)
         writer.write_metadata("dataset", {"name": "mvhmr-logs synthetic test scene"})
-        for f in range(FRAMES):
+        for f in range(frames):
             kps = body_keypoints(body, f)
             truth["coco17"][f] = kps["coco17"]
+            for name, offset in (moved or {}).items():
+                kps[LAYOUT][get_layout(LAYOUT).index(name)] += offset
             for i, (name, cam) in enumerate(cams.items()):
                 t = T0_NS + f * FRAME_NS + int(rng.integers(-1_000_000, 1_000_000))
                 image = rng.integers(60, 120, (HEIGHT, WIDTH, 3), dtype=np.uint8)

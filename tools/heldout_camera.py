@@ -39,15 +39,13 @@ from pathlib import Path
 
 import numpy as np
 import pyarrow.parquet as pq
-import torch
 
 from mvhmr_logs.body.keypoints import COCO17, get_layout
 from mvhmr_logs.detect import make_detector
 from mvhmr_logs.detect.selection import SubjectSelector
 from mvhmr_logs.export.options import ProcessOptions
 from mvhmr_logs.export.views import point_errors, project_into
-from mvhmr_logs.geometry.projection import camera_tensors, undistort_pixels
-from mvhmr_logs.geometry.triangulation import triangulate
+from mvhmr_logs.geometry.triangulation import triangulate_keypoints
 from mvhmr_logs.ingest import IngestOptions, open_recording
 from mvhmr_logs.pipeline import process
 
@@ -87,21 +85,10 @@ def coco_from(layout: str) -> tuple[list[int], list[int]]:
 
 def dlt_into(held: str, cameras: dict, views: dict[str, np.ndarray], det_idx: list[int]) -> np.ndarray | None:
     """Triangulate the non-held-out views' keypoints (subset ``det_idx``), project into ``held``."""
-    others = [c for c in views if c != held and cameras[c].has_extrinsics]
+    others = {c: v[det_idx] for c, v in views.items() if c != held and cameras[c].has_extrinsics}
     if len(others) < 2:
         return None
-    P, x, w = [], [], []
-    for c in others:
-        cam = camera_tensors(cameras[c], dtype=torch.float64)
-        kp = torch.as_tensor(views[c][det_idx], dtype=torch.float64)
-        x.append(undistort_pixels(kp[:, :2], cam["K"], cam["D"], str(cam["model"])))
-        conf = torch.nan_to_num(kp[:, 2])
-        w.append(torch.where(conf >= MIN_CONFIDENCE, conf, torch.zeros_like(conf)))
-        P.append(cam["K"] @ torch.cat([cam["R"], cam["t"].reshape(3, 1)], dim=1))
-    tri = triangulate(torch.stack(P), torch.stack(x), torch.stack(w), min_views=2)
-    X = tri.points.numpy().copy()
-    X[~tri.valid.numpy()] = np.nan
-    return project_into(cameras[held], X, "world")
+    return project_into(cameras[held], triangulate_keypoints(cameras, others, MIN_CONFIDENCE), "world")
 
 
 def main() -> None:

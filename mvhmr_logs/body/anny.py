@@ -172,6 +172,10 @@ class AnnyBody(BodyModel):
         self._consistency_ids = consistency_ids(rest["vertices"], self.skin_mask)
 
     # ------------------------------------------------------------------ interface
+    def skin_vertex_mask(self) -> torch.Tensor:
+        """``[V]`` bool: the skin, without the helper geometry (eyes, teeth, tongue)."""
+        return self.skin_mask
+
     def consistency_vertex_ids(self) -> torch.Tensor:
         """A fixed set of 256 skin vertices spread evenly over the body (farthest-point sampling on the
         reference-shape rest mesh, seeded at the vertex nearest the root), for vertex-consistency losses."""

@@ -50,10 +50,12 @@ class BodyModel(torch.nn.Module, ABC):
     shape_names: tuple[str, ...]
 
     # Set by implementations: a ``_faces`` buffer ([F, 3] int64), ``_regressors`` (layout → regressor)
-    # and an empty ``_on_device`` dict (regressors moved to the model's device, filled on first use).
+    # an empty ``_on_device`` dict (regressors moved to the model's device, filled on first use) and a
+    # ``_plans`` dict (whatever the forward caches per layouts and vertex ids).
     _faces: torch.Tensor
     _regressors: dict[str, KeypointRegressor]
     _on_device: dict[tuple[str, str], KeypointRegressor]
+    _plans: dict
 
     @property
     def faces(self) -> torch.Tensor:
@@ -72,6 +74,20 @@ class BodyModel(torch.nn.Module, ABC):
         if key not in self._on_device:
             self._on_device[key] = self._regressors[layout].to(self._faces.device)
         return self._on_device[key]
+
+    def replace_regressors(self, regressors: dict[str, KeypointRegressor]) -> None:
+        """Redefine the given layouts' points (e.g. self-calibrated landmarks) for this instance."""
+        unknown = set(regressors) - set(self._regressors)
+        if unknown:
+            raise KeyError(f"{self.name} has no layout(s) {sorted(unknown)}")
+        # new dicts, not cleared ones: a shallow copy of the model keeps the originals intact
+        self._regressors = {**self._regressors, **regressors}
+        self._on_device = {}
+        self._plans = {}
+
+    def skin_vertex_mask(self) -> torch.Tensor:
+        """``[V]`` bool: the vertices on the body's surface (a model with helper geometry overrides this)."""
+        return torch.ones(self.num_vertices, dtype=torch.bool, device=self._faces.device)
 
     def support_vertex_ids(self, layouts: Sequence[str]) -> torch.Tensor:
         """Sorted vertex ids the given layouts' regressors read (int64, on the model's device)."""

@@ -7,9 +7,14 @@ metres.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import NamedTuple
 
+import numpy as np
 import torch
+
+from mvhmr_logs.geometry.projection import camera_tensors, undistort_pixels
+from mvhmr_logs.types import CameraModel
 
 
 class Triangulation(NamedTuple):
@@ -72,3 +77,31 @@ def triangulate(
     res = reprojection_residual(P.to(X.dtype), X, x)
     res = torch.where(seen, res, torch.full_like(res, float("nan")))
     return Triangulation(points=X, valid=valid, residual_px=res)
+
+
+def triangulate_keypoints(
+    cameras: Mapping[str, CameraModel], keypoints: Mapping[str, np.ndarray], min_confidence: float
+) -> np.ndarray:
+    """World points ``[K, 3]`` (metres, NaN where fewer than two views saw the point) from one frame.
+
+    ``keypoints`` maps a camera name to its ``[K, 3]`` detections (pixel x, y in
+    the distorted image, confidence); cameras without extrinsics are ignored.
+    A view counts for a point when its confidence is at least
+    ``min_confidence``, weighted by that confidence.
+    """
+    names = [c for c in keypoints if cameras[c].has_extrinsics]
+    if len(names) < 2:
+        k = len(next(iter(keypoints.values()))) if keypoints else 0
+        return np.full((k, 3), np.nan)
+    P, x, w = [], [], []
+    for c in names:
+        cam = camera_tensors(cameras[c], dtype=torch.float64)
+        kp = torch.as_tensor(np.asarray(keypoints[c]), dtype=torch.float64)
+        x.append(undistort_pixels(kp[:, :2], cam["K"], cam["D"], str(cam["model"])))
+        conf = torch.nan_to_num(kp[:, 2])
+        w.append(torch.where(conf >= min_confidence, conf, torch.zeros_like(conf)))
+        P.append(cam["K"] @ torch.cat([cam["R"], cam["t"].reshape(3, 1)], dim=1))
+    tri = triangulate(torch.stack(P), torch.stack(x), torch.stack(w), min_views=2)
+    points = tri.points.numpy().copy()
+    points[~tri.valid.numpy()] = np.nan
+    return points
