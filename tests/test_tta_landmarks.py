@@ -64,11 +64,12 @@ def test_calibration_learns_where_the_detector_puts_a_point(anny_body) -> None:
     targets[::7, :5] = np.nan  # some frames miss the face points
     targets[3, get_layout(LAYOUT).index("left_ear")] += 0.3  # one wild triangulation
     cal = calibrate_landmarks(anny_body, fit["V"], fit["J"], targets, LAYOUT, ridge=1e-4)
-    assert cal is not None and set(cal.terms) == set(get_layout(LAYOUT).names)
+    assert cal is not None and set(MOVED) <= set(cal.terms)
     moved_mm = float(torch.linalg.norm(HEAD_OFFSET_M)) * 1000
     for name in MOVED:
         assert abs(cal.shift_mm[name] - moved_mm) < 5.0, (name, cal.shift_mm[name], moved_mm)
-    assert max(cal.shift_mm[n] for n in ("left_wrist", "left_knee", "right_hip")) < 5.0  # agreed on: stay
+    # points the detector agrees on keep their definition (a new one would predict no better)
+    assert not {"left_wrist", "left_knee", "right_hip", "left_shoulder"} & set(cal.terms)
 
     # unseen poses: the new definitions land on the detector's points (within the 5 mm noise and the
     # neck's skinning, which the head frame ignores), the old ones 4 cm off

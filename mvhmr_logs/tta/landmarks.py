@@ -16,8 +16,11 @@ affine combination (weights sum to one) of its original vertices,
 it and its ``JOINTS`` nearest skeleton joints, by least squares over the frames
 with a ridge pull ``ridge`` (m², per frame) towards the original weights; a
 second pass drops the frames whose residual exceeds ``OUTLIER_FACTOR`` times
-the median. A point seen in fewer than ``MIN_FRAMES`` frames keeps its
-definition. Every layout naming a point gets the same new definition, so the
+the median. A point keeps its definition when it is seen in fewer than
+``MIN_FRAMES`` frames, or when a definition solved on half the frames does not
+meet the other half's targets at least ``MIN_GAIN`` closer than the old one
+(two-fold cross-validation: an offset that is the fit's noise does not carry
+over). Every layout naming a point gets the same new definition, so the
 output's COCO points follow it; the skeleton joints (the body's pose, and
 MPJPE) are never redefined.
 
@@ -48,6 +51,7 @@ RADIUS_M = 0.06
 JOINTS = 2
 MIN_FRAMES = 8
 OUTLIER_FACTOR = 3.0
+MIN_GAIN = 0.1
 
 # (vertex ids, vertex weights, {skeleton joint index: weight}), as KeypointRegressor.from_terms takes
 Term = tuple[list[int], list[float], dict[int, float]]
@@ -57,9 +61,9 @@ Term = tuple[list[int], list[float], dict[int, float]]
 class LandmarkCalibration:
     """New definitions of named points, and what they rest on.
 
-    ``terms`` point name → its new regressor term; ``frames`` the frame sets fitted;
-    ``shift_mm`` point name → median distance (mm) between the old and the new
-    point over those frames.
+    ``terms`` point name → its new regressor term (only the points redefined); ``frames`` the
+    frame sets fitted; ``shift_mm`` point name → median distance (mm) between the old and the
+    new point over those frames.
     """
 
     terms: Mapping[str, Term]
@@ -143,6 +147,8 @@ def calibrate_landmarks(
             continue
         vids, jids, w0 = _support(reg, k, rest_v, rest_j, skin)
         A = torch.cat([V[ok][:, vids], J[ok][:, jids]], dim=1).transpose(1, 2)  # [N, 3, n]
+        if not _predicts_better(A, X[ok, k], w0, ridge):
+            continue
         w = _solve(A, X[ok, k], w0, ridge)
         shifts[name] = float(torch.linalg.norm(A @ (w - w0), dim=-1).median()) * 1000.0
         nv = len(vids)
@@ -227,6 +233,18 @@ def _spread(rest_v: torch.Tensor, d: torch.Tensor) -> torch.Tensor:
         chosen.append(int(torch.argmax(gap)))
         gap = torch.minimum(gap, torch.linalg.norm(pts - pts[chosen[-1]], dim=-1))
     return near[torch.as_tensor(chosen)]
+
+
+def _predicts_better(A: torch.Tensor, b: torch.Tensor, w0: torch.Tensor, ridge: float) -> bool:
+    """Two-fold cross-validation (even / odd frames): does a definition solved on one half meet the
+    other half's targets (median distance) at least ``1 - MIN_GAIN`` times closer than the old one?"""
+    even = torch.arange(len(b)) % 2 == 0
+    new, old = [], []
+    for fit, test in ((even, ~even), (~even, even)):
+        w = _solve(A[fit], b[fit], w0, ridge)
+        new.append(torch.linalg.norm(A[test] @ w - b[test], dim=-1))
+        old.append(torch.linalg.norm(A[test] @ w0 - b[test], dim=-1))
+    return float(torch.cat(new).median()) <= (1.0 - MIN_GAIN) * float(torch.cat(old).median())
 
 
 def _solve(A: torch.Tensor, b: torch.Tensor, w0: torch.Tensor, ridge: float) -> torch.Tensor:
