@@ -64,6 +64,7 @@ class TTAConfig:
     # Ours, not the paper's (tta/landmarks.py; calibrated runs only): refit the detector's keypoint
     # definitions from a first fit of ``landmark_frames`` frame sets spread over the run, ridge in m².
     landmark_calibration: bool = False
+    landmark_points: str = "face"  # face | all: which of the detector's points may be redefined
     landmark_frames: int = 32
     landmark_ridge: float = 1e-4
 
@@ -159,5 +160,10 @@ parameters (its own state), not a learned token, so the paper's CameraHMR column
   0.9 throws away half-occluded points that triangulation still uses. Held-out +1.06 -> +0.85 px
   (with virtual_2d), synthetic MPJPE 19.5 -> 19.5 mm but MPVPE 24.4 -> 28.2 mm (the simulated
   low-confidence points are noisier than BlazePose's; the demo's real detector gains from it).
+- landmark_calibration = True (ours; process only, calibrated runs; tta/landmarks.py): the face
+  keypoints are redefined on the body where the cameras triangulate BlazePose's, from a first fit of
+  32 frame sets spread over the run. `mvhmr-logs demo` MPJPE / PA-MPJPE 25.7 / 18.3 -> 25.4 / 17.9 mm
+  (all points, landmark_points = "all": 30.9 / 20.2). The held-out-camera figures are in
+  tools/heldout_camera.py. The synthetic benchmark calls run_tta directly and is unaffected.
 Everything else (warm-up 20, clipping 0.1, 200 steps, virtual-view weights, η_virtual) is the paper's.
 """

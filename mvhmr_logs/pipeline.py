@@ -154,7 +154,12 @@ class Pipeline:
         """Fit ``framesets`` (a sample spread over the run), redefine the detector's keypoints where the
         cameras triangulate them (tta/landmarks.py) and use the new definitions from now on. Returns
         the ``LandmarkCalibration``, or None when the sample gives too little to calibrate on."""
-        from mvhmr_logs.tta.landmarks import apply_landmarks, calibrate_landmarks, triangulated_targets
+        from mvhmr_logs.tta.landmarks import (
+            FACE_POINTS,
+            apply_landmarks,
+            calibrate_landmarks,
+            triangulated_targets,
+        )
 
         scratch = RunStats()
         kept_fs, kept_det, _, _ = self._detect(framesets, scratch, timer, want_images=False)
@@ -175,8 +180,15 @@ class Pipeline:
             dets, self.cameras, views, layout, self.tta_config.confidence_threshold
         )
         skeleton = result.joints3d[:, -(self.body_model.num_body_joints + 1) :]
+        points = FACE_POINTS if self.tta_config.landmark_points == "face" else None
         calibration = calibrate_landmarks(
-            self.body_model, result.vertices, skeleton, targets, layout, self.tta_config.landmark_ridge
+            self.body_model,
+            result.vertices,
+            skeleton,
+            targets,
+            layout,
+            self.tta_config.landmark_ridge,
+            points,
         )
         if calibration is not None:
             apply_landmarks(self.body_model, calibration)
@@ -590,6 +602,8 @@ def _landmarks(
     from mvhmr_logs.tta.landmarks import LandmarkCalibration, apply_landmarks
 
     config = stages.tta_config
+    if config.landmark_points not in ("face", "all"):
+        raise ConfigError(f"TTA setting landmark_points must be face or all, not {config.landmark_points!r}")
     views = [c for c in stages.cameras if config.views is None or c in config.views]
     if stages.mode != "calibrated" or not config.landmark_calibration:
         return None

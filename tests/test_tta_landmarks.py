@@ -111,3 +111,11 @@ def test_too_few_frames_calibrate_nothing(anny_body) -> None:
     assert calibrate_landmarks(anny_body, fit["V"], fit["J"], fit["det"], LAYOUT, ridge=1e-4) is None
     with pytest.raises(KeyError):
         copy.copy(anny_body).replace_regressors({"no-such-layout": anny_body.regressor(LAYOUT)})
+
+
+def test_only_the_named_points_are_redefined(anny_body) -> None:
+    fit = _posed(anny_body, 16, seed=4)
+    cal = calibrate_landmarks(
+        anny_body, fit["V"], fit["J"], fit["det"], LAYOUT, ridge=1e-4, points={"left_ear"}
+    )
+    assert cal is not None and set(cal.terms) == {"left_ear"}

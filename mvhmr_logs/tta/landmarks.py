@@ -33,7 +33,7 @@ fit error; on the shared recording both reach the same held-out-camera figures.
 from __future__ import annotations
 
 import json
-from collections.abc import Mapping, Sequence
+from collections.abc import Collection, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -52,6 +52,26 @@ JOINTS = 2
 MIN_FRAMES = 8
 OUTLIER_FACTOR = 3.0
 MIN_GAIN = 0.1
+
+# The points process redefines by default (TTAConfig.landmark_points = "face"): where a detector's face
+# points sit differs from the body model's by centimetres, the same in every frame, and moves the
+# skeleton little; redefining the body joints too costs `mvhmr-logs demo` 5 mm MPJPE (25.7 -> 30.9 mm,
+# face only 25.4), since their offsets also hold the first fit's own misses.
+FACE_POINTS = frozenset(
+    {
+        "nose",
+        "left_eye_inner",
+        "left_eye",
+        "left_eye_outer",
+        "right_eye_inner",
+        "right_eye",
+        "right_eye_outer",
+        "left_ear",
+        "right_ear",
+        "mouth_left",
+        "mouth_right",
+    }
+)
 
 # (vertex ids, vertex weights, {skeleton joint index: weight}), as KeypointRegressor.from_terms takes
 Term = tuple[list[int], list[float], dict[int, float]]
@@ -127,12 +147,14 @@ def calibrate_landmarks(
     targets: np.ndarray,
     layout: str,
     ridge: float,
+    points: Collection[str] | None = None,
 ) -> LandmarkCalibration | None:
     """New definitions of ``layout``'s points from fitted bodies and where the cameras put the points.
 
     ``vertices`` ``[F, V, 3]`` (the full mesh), ``joints`` ``[F, J+1, 3]`` (the skeleton, root
     first) and ``targets`` ``[F, K, 3]`` (the triangulated detections, NaN where unseen), all
-    metres in one frame per frame (the world). None when no point has ``MIN_FRAMES`` frames.
+    metres in one frame per frame (the world). ``points``: the names that may be redefined (None:
+    all of the layout's). None when no point is redefined.
     """
     reg = body_model.regressor(layout)
     rest_v, rest_j, skin = _rest(body_model)
@@ -143,7 +165,7 @@ def calibrate_landmarks(
     shifts: dict[str, float] = {}
     for k, name in enumerate(get_layout(layout).names):
         ok = torch.isfinite(X[:, k]).all(-1)
-        if int(ok.sum()) < MIN_FRAMES:
+        if int(ok.sum()) < MIN_FRAMES or (points is not None and name not in points):
             continue
         vids, jids, w0 = _support(reg, k, rest_v, rest_j, skin)
         A = torch.cat([V[ok][:, vids], J[ok][:, jids]], dim=1).transpose(1, 2)  # [N, 3, n]
