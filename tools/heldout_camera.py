@@ -23,13 +23,13 @@ reproduces such biases in an unseen view, a body model cannot.
     python tools/heldout_camera.py ../shared/data/pose2sim_single_foxglove.mcap --out heldout/ [--steps N]
 
 Measured on that recording (all 100 frame sets, defaults, 2 CPU cores, 2026-12-17), median px,
-tracks / DLT of the other three, all 17 COCO joints: cam01 13.09 / 13.44, cam02 6.56 / 6.83,
-cam03 15.60 / 14.86, cam04 8.91 / 7.84 (mean gap +0.30 px); body joints only 12.71 / 12.70,
-6.06 / 6.38, 15.56 / 14.89, 7.26 / 7.16. A track row for every frame set. Before the landmark
-self-calibration (tta/landmarks.py): 13.84, 7.42, 15.74, 9.29 (+0.83 px); before the calibrated
-L_virtual_2d term too: 14.85, 7.87, 15.95, 10.16 (+1.47 px). Per joint, the ears went from
-13.0 / 9.3 (left) to 10.0 / 9.3; the hips and the left elbow and ankle are ahead of DLT, the
-right knee (11.0 / 9.1) and the left shoulder (9.5 / 8.2) furthest behind.
+tracks / DLT of the other three, all 17 COCO joints: cam01 13.40 / 13.44, cam02 6.85 / 6.83,
+cam03 16.10 / 14.86, cam04 9.56 / 7.84 (mean gap +0.74 px); body joints only 12.66 / 12.70,
+6.55 / 6.38, 16.43 / 14.89, 8.12 / 7.16. A track row for every frame set. With every point
+self-calibrated (``[tta] landmark_points = "all"``, 5 mm worse MPJPE in the demo): 13.09, 6.56,
+15.60, 8.91 (+0.30 px). Without landmark self-calibration: 13.84, 7.42, 15.74, 9.29 (+0.83 px);
+without the calibrated L_virtual_2d term too: 14.85, 7.87, 15.95, 10.16 (+1.47 px). The same
+settings rerun with another calibration sample move cam03 and cam04 by about 0.5 px.
 """
 
 from __future__ import annotations
