@@ -64,7 +64,7 @@ class TTAConfig:
     # Ours, not the paper's (tta/landmarks.py; calibrated runs only): refit the detector's keypoint
     # definitions from a first fit of ``landmark_frames`` frame sets spread over the run, ridge in m².
     landmark_calibration: bool = False
-    landmark_points: str = "face"  # face | all: which of the detector's points may be redefined
+    landmark_points: str = "all-but-hips"  # face | all-but-hips | all: the points it may redefine
     landmark_frames: int = 32
     landmark_ridge: float = 1e-4
 

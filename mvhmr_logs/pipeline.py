@@ -155,9 +155,9 @@ class Pipeline:
         cameras triangulate them (tta/landmarks.py) and use the new definitions from now on. Returns
         the ``LandmarkCalibration``, or None when the sample gives too little to calibrate on."""
         from mvhmr_logs.tta.landmarks import (
-            FACE_POINTS,
             apply_landmarks,
             calibrate_landmarks,
+            scope_points,
             triangulated_targets,
         )
 
@@ -180,7 +180,7 @@ class Pipeline:
             dets, self.cameras, views, layout, self.tta_config.confidence_threshold
         )
         skeleton = result.joints3d[:, -(self.body_model.num_body_joints + 1) :]
-        points = FACE_POINTS if self.tta_config.landmark_points == "face" else None
+        points = scope_points(self.tta_config.landmark_points, layout)
         calibration = calibrate_landmarks(
             self.body_model,
             result.vertices,
@@ -599,11 +599,14 @@ def _landmarks(
     """The run's landmark self-calibration (tta/landmarks.py), for run.json: computed from
     ``landmark_frames`` frame sets spread evenly over the run and saved to ``path``, or, when
     resuming, the one saved there. None where the run does not calibrate."""
-    from mvhmr_logs.tta.landmarks import LandmarkCalibration, apply_landmarks
+    from mvhmr_logs.tta.landmarks import POINT_SCOPES, LandmarkCalibration, apply_landmarks
 
     config = stages.tta_config
-    if config.landmark_points not in ("face", "all"):
-        raise ConfigError(f"TTA setting landmark_points must be face or all, not {config.landmark_points!r}")
+    if config.landmark_points not in POINT_SCOPES:
+        raise ConfigError(
+            f"TTA setting landmark_points must be one of {', '.join(POINT_SCOPES)}, "
+            f"not {config.landmark_points!r}"
+        )
     views = [c for c in stages.cameras if config.views is None or c in config.views]
     if stages.mode != "calibrated" or not config.landmark_calibration:
         return None

@@ -9,6 +9,7 @@ import pytest
 from pipeline_scene import LAYOUT, NO_PERSON, ONE_VIEW, project, write_scene
 
 from mvhmr_logs.body.keypoints import get_layout
+from mvhmr_logs.errors import ConfigError
 from mvhmr_logs.export.options import ProcessOptions
 from mvhmr_logs.pipeline import LANDMARKS_FILE, SimulatedCrash, process
 
@@ -81,3 +82,8 @@ def test_calibrated_landmarks_are_learnt_saved_reused_and_followed(moved_scene, 
     ear = get_layout("coco17").index("left_ear")
     assert np.median(calibrated[:, ear]) < 0.5 * np.median(plain[:, ear])  # ~1.3 px against ~3.1
     assert np.median(calibrated) <= np.median(plain)
+
+
+def test_an_unknown_point_scope_is_a_config_error(moved_scene, tmp_path) -> None:
+    with pytest.raises(ConfigError, match="landmark_points"):
+        process(_options(moved_scene[0], tmp_path, landmark_points="legs"))

@@ -11,7 +11,14 @@ import torch
 
 from mvhmr_logs.body.keypoints import get_layout
 from mvhmr_logs.geometry.procrustes import similarity_procrustes
-from mvhmr_logs.tta.landmarks import MIN_FRAMES, LandmarkCalibration, apply_landmarks, calibrate_landmarks
+from mvhmr_logs.tta.landmarks import (
+    FACE_POINTS,
+    MIN_FRAMES,
+    LandmarkCalibration,
+    apply_landmarks,
+    calibrate_landmarks,
+    scope_points,
+)
 
 LAYOUT = "blazepose33"
 # "The detector" puts these points 4 cm in front of (and 1 cm above) the model's, in the head's frame.
@@ -119,3 +126,13 @@ def test_only_the_named_points_are_redefined(anny_body) -> None:
         anny_body, fit["V"], fit["J"], fit["det"], LAYOUT, ridge=1e-4, points={"left_ear"}
     )
     assert cal is not None and set(cal.terms) == {"left_ear"}
+
+
+def test_point_scopes() -> None:
+    assert scope_points("face", LAYOUT) == FACE_POINTS
+    assert scope_points("face", "coco17") == {"nose", "left_eye", "right_eye", "left_ear", "right_ear"}
+    body = scope_points("all-but-hips", LAYOUT)
+    assert body is not None and "left_hip" not in body and {"left_knee", "left_ear"} <= body
+    assert scope_points("all", LAYOUT) is None
+    with pytest.raises(ValueError, match="legs"):
+        scope_points("legs", LAYOUT)

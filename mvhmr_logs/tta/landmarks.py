@@ -53,10 +53,6 @@ MIN_FRAMES = 8
 OUTLIER_FACTOR = 3.0
 MIN_GAIN = 0.1
 
-# The points process redefines by default (TTAConfig.landmark_points = "face"): where a detector's face
-# points sit differs from the body model's by centimetres, the same in every frame, and moves the
-# skeleton little; redefining the body joints too costs `mvhmr-logs demo` 5 mm MPJPE (25.7 -> 30.9 mm,
-# face only 25.4), since their offsets also hold the first fit's own misses.
 FACE_POINTS = frozenset(
     {
         "nose",
@@ -72,6 +68,25 @@ FACE_POINTS = frozenset(
         "mouth_right",
     }
 )
+HIP_POINTS = frozenset({"left_hip", "right_hip"})
+# Which of a layout's points may be redefined (TTAConfig.landmark_points). Measured with `mvhmr-logs
+# demo` (rendered Anny, real BlazePose, ground truth), MPJPE / PA-MPJPE mm: none 25.7 / 18.3, face 25.4
+# / 17.9, all but the hips 26.3 / 18.4, all 30.9 / 20.2, face and hips 29.3 / 19.7. New hip points move
+# the pelvis against the legs, and with it every root-relative joint, so the default leaves them.
+POINT_SCOPES = ("face", "all-but-hips", "all")
+
+
+def scope_points(scope: str, layout: str) -> frozenset[str] | None:
+    """The names of ``layout`` that ``scope`` (one of ``POINT_SCOPES``) lets be redefined; None: all."""
+    names = frozenset(get_layout(layout).names)
+    if scope == "face":
+        return names & FACE_POINTS
+    if scope == "all-but-hips":
+        return names - HIP_POINTS
+    if scope == "all":
+        return None
+    raise ValueError(f"unknown landmark point scope {scope!r}; choose one of {', '.join(POINT_SCOPES)}")
+
 
 # (vertex ids, vertex weights, {skeleton joint index: weight}), as KeypointRegressor.from_terms takes
 Term = tuple[list[int], list[float], dict[int, float]]
