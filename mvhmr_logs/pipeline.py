@@ -620,10 +620,13 @@ def _landmarks(
         say(f"landmark calibration: the one in {path} ({len(calibration.terms)} points)")
         return {**calibration.to_json(), "source": str(path)}
     n = max(1, config.landmark_frames)
-    stride = max(1, total // n) if isinstance(total, int) else 1
-    sample = open_recording(options.input, dataclasses.replace(ingest, every=ingest.every * stride))
+    # evenly spread over the run (images are decoded only for the frame sets kept)
+    wanted = (
+        set(np.linspace(0, total - 1, n).round().astype(int)) if isinstance(total, int) else set(range(n))
+    )
     t0 = time.perf_counter()
-    framesets = list(itertools.islice(sample.iter_framesets(), n))
+    sample = open_recording(options.input, ingest).iter_framesets()
+    framesets = [fs for i, fs in enumerate(itertools.islice(sample, max(wanted) + 1)) if i in wanted]
     calibration = stages.calibrate_landmarks(framesets, _Timer(RunStats()))
     seconds = time.perf_counter() - t0
     if calibration is None:
