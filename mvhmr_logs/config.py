@@ -160,10 +160,11 @@ parameters (its own state), not a learned token, so the paper's CameraHMR column
   0.9 throws away half-occluded points that triangulation still uses. Held-out +1.06 -> +0.85 px
   (with virtual_2d), synthetic MPJPE 19.5 -> 19.5 mm but MPVPE 24.4 -> 28.2 mm (the simulated
   low-confidence points are noisier than BlazePose's; the demo's real detector gains from it).
-- landmark_calibration = True (ours; process only, calibrated runs; tta/landmarks.py): the face
-  keypoints are redefined on the body where the cameras triangulate BlazePose's, from a first fit of
-  32 frame sets spread over the run. `mvhmr-logs demo` MPJPE / PA-MPJPE 25.7 / 18.3 -> 25.4 / 17.9 mm
-  (all points, landmark_points = "all": 30.9 / 20.2). The held-out-camera figures are in
-  tools/heldout_camera.py. The synthetic benchmark calls run_tta directly and is unaffected.
+- landmark_calibration = True, landmark_points = "all-but-hips" (ours; process only, calibrated
+  runs; tta/landmarks.py): the detector's keypoints but the hips are redefined on the body where the
+  cameras triangulate them, from a first fit of 32 frame sets spread over the run. Held-out-camera
+  mean gap to DLT +0.83 -> +0.36 px (tools/heldout_camera.py); `mvhmr-logs demo` MPJPE / PA-MPJPE
+  25.7 / 18.3 -> 26.3 / 18.4 mm (face only 25.4 / 17.9, all 30.9 / 20.2: see landmarks.POINT_SCOPES).
+  The synthetic benchmark calls run_tta directly and is unaffected.
 Everything else (warm-up 20, clipping 0.1, 200 steps, virtual-view weights, η_virtual) is the paper's.
 """

@@ -23,13 +23,16 @@ reproduces such biases in an unseen view, a body model cannot.
     python tools/heldout_camera.py ../shared/data/pose2sim_single_foxglove.mcap --out heldout/ [--steps N]
 
 Measured on that recording (all 100 frame sets, defaults, 2 CPU cores, 2026-12-17), median px,
-tracks / DLT of the other three, all 17 COCO joints: cam01 13.40 / 13.44, cam02 6.85 / 6.83,
-cam03 16.10 / 14.86, cam04 9.56 / 7.84 (mean gap +0.74 px); body joints only 12.66 / 12.70,
-6.55 / 6.38, 16.43 / 14.89, 8.12 / 7.16. A track row for every frame set. With every point
-self-calibrated (``[tta] landmark_points = "all"``, 5 mm worse MPJPE in the demo): 13.09, 6.56,
-15.60, 8.91 (+0.30 px). Without landmark self-calibration: 13.84, 7.42, 15.74, 9.29 (+0.83 px);
-without the calibrated L_virtual_2d term too: 14.85, 7.87, 15.95, 10.16 (+1.47 px). The same
-settings rerun with another calibration sample move cam03 and cam04 by about 0.5 px.
+tracks / DLT of the other three, all 17 COCO joints: cam01 13.17 / 13.44, cam02 6.64 / 6.83,
+cam03 15.67 / 14.86, cam04 8.94 / 7.84 (mean gap +0.36 px); body joints only 13.09 / 12.70,
+6.13 / 6.38, 15.72 / 14.89, 7.25 / 7.16. A track row for every frame set. Landmark self-calibration
+of other point sets (``[tta] landmark_points``): face only 13.40, 6.85, 16.10, 9.56 (+0.74 px); all
+13.09, 6.56, 15.60, 8.91 (+0.30 px); with 64 sample frame sets instead of 32, 12.94, 6.82, 15.71,
+8.74 (+0.31 px). Without it: 13.84, 7.42, 15.74, 9.29 (+0.83 px); without the calibrated
+L_virtual_2d term too: 14.85, 7.87, 15.95, 10.16 (+1.47 px). Runs that differ only in the
+calibration sample move cam03 and cam04 by about 0.5 px. Per joint (default), the hips, elbows and
+left ankle are ahead of DLT; the shoulders (9.8 / 8.2, 11.1 / 9.6), the right knee (10.7 / 9.1) and
+the face points (about 1 px) behind.
 """
 
 from __future__ import annotations
