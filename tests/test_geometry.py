@@ -212,3 +212,20 @@ def test_chordal_mean(gen: torch.Generator) -> None:
     for _ in range(10):
         other = m @ roma.rotvec_to_rotmat(0.05 * torch.randn(3, generator=gen, dtype=torch.float64))
         assert averaging.chordal_distance(many, other).pow(2).sum() >= cost
+
+
+def test_triangulate_keypoints_from_distorted_detections() -> None:
+    """Per-camera detections in distorted pixels → the world points; low confidence and lone views → NaN."""
+    from pipeline_scene import project, ring_cameras
+
+    cams = ring_cameras()
+    rng = np.random.default_rng(0)
+    X = rng.normal([0.0, 0.0, 1.0], 0.3, (5, 3))
+    kps = {c: np.concatenate([project(cam, X), np.full((5, 1), 0.9)], axis=1) for c, cam in cams.items()}
+    for c in list(kps)[1:]:
+        kps[c][4, 2] = 0.1  # point 4: confident in one camera only
+    out = triangulation.triangulate_keypoints(cams, kps, min_confidence=0.5)
+    np.testing.assert_allclose(out[:4], X[:4], atol=1e-4)
+    assert np.isnan(out[4]).all()
+    lone = triangulation.triangulate_keypoints(cams, {"cam01": kps["cam01"]}, min_confidence=0.5)
+    assert lone.shape == (5, 3) and np.isnan(lone).all()
