@@ -171,7 +171,7 @@ def calibrate_landmarks(
     metres in one frame per frame (the world). ``points``: the names that may be redefined (None:
     all of the layout's). None when no point is redefined.
     """
-    reg = body_model.regressor(layout)
+    reg = body_model.regressor(layout).to("cpu")
     rest_v, rest_j, skin = _rest(body_model)
     V = torch.as_tensor(vertices, dtype=torch.float64)
     J = torch.as_tensor(joints, dtype=torch.float64)
@@ -229,8 +229,8 @@ def _rest(body_model: BodyModel) -> tuple[torch.Tensor, torch.Tensor, torch.Tens
 def _support(
     reg: KeypointRegressor, k: int, rest_v: torch.Tensor, rest_j: torch.Tensor, skin: torch.Tensor
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Point ``k``'s candidate vertices and joints, and its original weights over them ``[n]``."""
-    ids0, w0v, joints0 = _term(reg.to("cpu"), k)
+    """Point ``k``'s candidate vertices and joints, and its original weights over them ``[n]`` (CPU)."""
+    ids0, w0v, joints0 = _term(reg, k)
     ids0_t = torch.as_tensor(ids0, dtype=torch.long)
     w0v_t = torch.as_tensor(w0v, dtype=torch.float64)
     jw0 = torch.zeros(rest_j.shape[0], dtype=torch.float64)
