@@ -618,7 +618,7 @@ def _landmarks(
         calibration = LandmarkCalibration.load(path)
         apply_landmarks(stages.body_model, calibration)
         say(f"landmark calibration: the one in {path} ({len(calibration.terms)} points)")
-        return {**calibration.to_json(), "source": str(path)}
+        return {**calibration.summary(), "source": str(path)}
     n = max(1, config.landmark_frames)
     # evenly spread over the run (images are decoded only for the frame sets kept)
     wanted = (
@@ -638,7 +638,7 @@ def _landmarks(
         f"landmark calibration: {len(calibration.terms)} points from {calibration.frames} frame sets, "
         f"median shift {shifts[len(shifts) // 2]:.0f} mm ({seconds:.0f} s)"
     )
-    return {**calibration.to_json(), "seconds": round(seconds, 2), "source": str(path)}
+    return {**calibration.summary(), "seconds": round(seconds, 2), "source": str(path)}
 
 
 def _extra(
@@ -651,9 +651,7 @@ def _extra(
     landmarks: dict[str, Any] | None,
 ) -> dict[str, Any]:
     return {
-        "landmark_calibration": None
-        if landmarks is None
-        else {k: v for k, v in landmarks.items() if k != "terms"},
+        "landmark_calibration": landmarks,
         "rerun": {"application_id": APPLICATION_ID, "recording_id": _recording_id(Path(rec.path))},
         "mode": mode,
         "device": device,

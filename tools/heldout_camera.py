@@ -53,9 +53,9 @@ from mvhmr_logs.export.views import point_errors, project_into
 from mvhmr_logs.geometry.triangulation import triangulate_keypoints
 from mvhmr_logs.ingest import IngestOptions, open_recording
 from mvhmr_logs.pipeline import process
+from mvhmr_logs.tta.landmarks import FACE_POINTS
 
 MIN_CONFIDENCE = 0.5
-FACE = ("nose", "left_eye", "right_eye", "left_ear", "right_ear")
 
 
 def detections_all_views(
@@ -116,7 +116,7 @@ def main() -> None:
         f"detections: {len(dets)} frame sets, layout {layout}, {len(det_idx)} COCO joints compared "
         f"({time.perf_counter() - t0:.1f} s)"
     )
-    body_mask = np.array([COCO17[i] not in FACE for i in coco_idx])
+    body_mask = np.array([COCO17[i] not in FACE_POINTS for i in coco_idx])
     table, body_table = {}, {}
     per_joint_ours, per_joint_dlt = [], []
     for held in sorted(cameras):

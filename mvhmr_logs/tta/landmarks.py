@@ -105,10 +105,13 @@ class LandmarkCalibration:
     frames: int
     shift_mm: Mapping[str, float]
 
+    def summary(self) -> dict[str, Any]:
+        """What run.json reports: the frames fitted and each redefined point's shift (mm)."""
+        return {"frames": self.frames, "shift_mm": {k: round(v, 1) for k, v in self.shift_mm.items()}}
+
     def to_json(self) -> dict[str, Any]:
         return {
-            "frames": self.frames,
-            "shift_mm": {k: round(v, 1) for k, v in self.shift_mm.items()},
+            **self.summary(),
             "terms": {
                 k: [list(t[0]), list(t[1]), {str(j): a for j, a in t[2].items()}]
                 for k, t in self.terms.items()
