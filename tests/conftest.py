@@ -35,3 +35,11 @@ def anny_body():
     from mvhmr_logs.body import load_body_model
 
     return load_body_model("anny")
+
+
+@pytest.fixture(scope="session")
+def anny_proportions_body():
+    """Anny whose shape also holds the subject's proportions (``ANNY_PROPORTIONS``), shared likewise."""
+    from mvhmr_logs.body import load_body_model
+
+    return load_body_model("anny", proportions=True)

@@ -221,3 +221,15 @@ def test_a_view_without_confident_keypoints_gets_no_estimate(backbone: BlazePose
     blank = PersonDetection(blank.bbox_xyxy, kp, LAYOUT, world_landmarks_m=blank.world_landmarks_m)
     estimates = backbone.estimate(fs, Detections(0, {"cam0": det.per_camera["cam0"], "cam1": (blank,)}))
     assert [e.camera for e in estimates] == ["cam0"]
+
+
+def test_a_view_fit_leaves_the_subject_proportions_alone(anny_proportions_body: BodyModel) -> None:
+    """Anny's local changes are not for one view to tell: a fit moves the phenotypes only."""
+    body = anny_proportions_body
+    assert body.monocular_shape_dim == 6 < body.shape_dim
+    fs, det, _ = _scene(body, 0, [51, 52])
+    fits = BlazePoseFitBackbone(body, settings=FitSettings(steps=5)).estimate(fs, det)
+    assert len(fits) == 2
+    for fit in fits:
+        assert fit.shape.shape == (14,) and np.all(fit.shape[6:] == 0)
+        assert np.abs(fit.shape[:6]).max() > 1e-4

@@ -7,7 +7,7 @@ import pytest
 import roma
 import torch
 
-from mvhmr_logs.body.anny import ANNY_POSED_BONES, ANNY_SHAPE_NAMES
+from mvhmr_logs.body.anny import ANNY_POSED_BONES, ANNY_PROPORTIONS, ANNY_SHAPE_NAMES
 from mvhmr_logs.body.keypoints import LAYOUTS, get_layout
 from mvhmr_logs.geometry.rotations import rotmat_to_sixd
 
@@ -69,6 +69,54 @@ def test_matches_anny_native_forward(anny_body, gen: torch.Generator) -> None:
     R0 = native["rest_bone_poses"][:, 0, :3, :3]
     native_canonical = (native["vertices"] @ R0.transpose(-1, -2)) @ C.T
     assert (native_canonical - ours.vertices).abs().max() < 1e-5
+
+
+def test_proportions_match_anny_native_forward_with_local_changes(anny_proportions_body, gen) -> None:
+    from mvhmr_logs.body.anny import _load_anny_source
+
+    body = anny_proportions_body
+    assert body.shape_names == ANNY_SHAPE_NAMES + ANNY_PROPORTIONS and body.shape_dim == 14
+    assert body.monocular_shape_dim == 6
+    src = _load_anny_source(ANNY_PROPORTIONS).to(torch.float32)
+    src.reference_bone_orientations = None
+    p = _random_params(body, 3, gen)
+    p["shape"][:, 6:] = torch.linspace(-0.8, 0.8, 3 * 8).reshape(3, 8)  # both signs: incr and decr targets
+    ours = body(torch.eye(3).expand(3, 3, 3), p["body_pose"], p["shape"])
+    C = body.C
+    deltas = torch.eye(4).repeat(3, src.bone_count, 1, 1)
+    for j, bone in enumerate(ANNY_POSED_BONES):
+        deltas[:, src.bone_labels.index(bone), :3, :3] = C.T @ p["body_pose"][:, j] @ C
+    local = {name: p["shape"][:, 6 + i] for i, name in enumerate(ANNY_PROPORTIONS)}
+    native = src(
+        pose_parameters=deltas, phenotype_kwargs=body.phenotype(p["shape"]), local_changes_kwargs=local
+    )
+    R0 = native["rest_bone_poses"][:, 0, :3, :3]
+    native_canonical = (native["vertices"] @ R0.transpose(-1, -2)) @ C.T
+    assert (native_canonical - ours.vertices).abs().max() < 1e-5
+
+
+def test_proportions_change_the_bones_they_name(anny_body, anny_proportions_body) -> None:
+    body = anny_proportions_body
+    names = ("root",) + ANNY_POSED_BONES
+
+    def length_cm(shape: torch.Tensor, a: str, b: str) -> float:
+        z = body.zero_params(1)
+        joints = body(z["global_orient"], z["body_pose"], shape[None], vertex_ids=()).joints[0]
+        return 100 * float((joints[names.index(a)] - joints[names.index(b)]).norm())
+
+    zero = torch.zeros(14)
+    z6 = anny_body.zero_params(1)
+    plain = anny_body(z6["global_orient"], z6["body_pose"], torch.zeros(1, 6), vertex_ids=()).joints[0]
+    same = body(z6["global_orient"], z6["body_pose"], zero[None], vertex_ids=()).joints[0]
+    assert (same - plain).abs().max() < 1e-6  # no local change: the plain body
+    arm = ("upperarm01.L", "lowerarm01.L")
+    longer = zero.clone()
+    longer[body.shape_names.index("measure-upperarm-length-incr")] = 1.0
+    shorter = -longer
+    assert length_cm(longer, *arm) > length_cm(zero, *arm) + 3 > length_cm(shorter, *arm) + 5
+    # the forearm and the legs are not what that one names
+    for bones in (("lowerarm01.L", "wrist.L"), ("upperleg01.R", "lowerleg01.R")):
+        assert abs(length_cm(longer, *bones) - length_cm(zero, *bones)) < 0.5
 
 
 def test_global_orient_transl_and_rotation_formats(anny_body, gen: torch.Generator) -> None:

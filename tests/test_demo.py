@@ -6,7 +6,6 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
-import torch
 
 from mvhmr_logs.eval.demo import (
     GROUND_TRUTH_ATTACHMENT,
@@ -14,7 +13,7 @@ from mvhmr_logs.eval.demo import (
     score_tracks,
     write_demo_recording,
 )
-from mvhmr_logs.geometry.rotations import rotmat_to_axis_angle
+from mvhmr_logs.eval.synthetic import pose_body
 from mvhmr_logs.ingest import IngestOptions, open_recording
 
 
@@ -63,26 +62,28 @@ def test_embedded_detector_finds_the_person_in_every_view(demo):
 
 
 def test_scoring_the_ground_truth_itself_gives_zero(demo, anny_body, tmp_path):
+    """Tracks whose joints3d end in the ground-truth body's skeleton (as process writes them, after
+    the layouts' points) score zero, also moved 5 cm (root-aligned); the skeleton elsewhere does not."""
     truth = read_ground_truth(demo.path)
-    rows = []
+    rows, moved, misplaced = [], [], []
     for f in truth["frames"]:
-        go = rotmat_to_axis_angle(torch.tensor(f["global_orient"])).numpy()
-        bp = rotmat_to_axis_angle(torch.tensor(f["body_pose"])).numpy().reshape(-1)
-        rows.append(
-            {
-                "frame_index": f["frame_index"],
-                "person_id": 0,
-                "frame_of_reference": "world",
-                "global_orient": go.tolist(),
-                "body_pose": bp.tolist(),
-                "shape": f["shape"],
-                "transl": f["transl"],
-            }
-        )
-    path = tmp_path / "tracks.parquet"
-    pq.write_table(pa.Table.from_pylist(rows), path)
-    scores = score_tracks(path, truth, anny_body)
-    assert scores["frames"] == 3 and scores["mpjpe_mm"] < 1.0 and scores["pa_mpjpe_mm"] < 1.0
+        params = {k: np.asarray(f[k]) for k in ("global_orient", "body_pose", "shape", "transl")}
+        joints, _, kps = pose_body(anny_body, params, layouts=("coco17",))
+        row = {
+            "frame_index": f["frame_index"],
+            "person_id": 0,
+            "frame_of_reference": "world",
+            "joints3d": np.concatenate([kps["coco17"], joints]).tolist(),
+        }
+        rows.append(row)
+        moved.append({**row, "joints3d": (np.asarray(row["joints3d"]) + [0.0, 0.0, 0.05]).tolist()})
+        misplaced.append({**row, "joints3d": np.concatenate([joints, kps["coco17"]]).tolist()})
+    for table, zero in ((rows, True), (moved, True), (misplaced, False)):
+        path = tmp_path / "tracks.parquet"
+        pq.write_table(pa.Table.from_pylist(table), path)
+        scores = score_tracks(path, truth, anny_body)
+        assert scores["frames"] == 3
+        assert (scores["mpjpe_mm"] < 1.0 and scores["pa_mpjpe_mm"] < 1.0) == zero, scores
 
 
 @pytest.mark.slow

@@ -22,6 +22,8 @@ independent problem, so a batch gives the same answer as views one by one):
    robust (Cauchy) 2D reprojection and root-relative 3D landmark residuals,
    weighted by BlazePose's visibility, plus a pose regulariser pulling joint
    rotations to the rest pose and a shape regulariser pulling to the mean.
+   Only the shape values one view can tell (``monocular_shape_dim``: Anny's
+   phenotypes) move; a subject's proportions (Anny's local changes) stay at 0.
    The robust scales start wide and narrow over the first half (so limbs
    that start far off are not ignored). Only the keypoint support vertices
    are evaluated.
@@ -351,12 +353,15 @@ def fit_views(body_model: BodyModel, obs: ViewObservations, settings: FitSetting
         bp = rotmat_to_sixd(initial_limb_pose(body_model, rest, R0, obs)).requires_grad_(True)
     else:
         bp = rest6d.clone().requires_grad_(True)
-    shape = z["shape"].clone().requires_grad_(True)
+    # one view fits the leading shape values only; the rest (a subject's proportions) stay at zero
+    m = body_model.monocular_shape_dim
+    shape_fit = z["shape"][:, :m].clone().requires_grad_(True)
+    shape_held = z["shape"][:, m:]
     transl = transl0.clone().requires_grad_(True)
     opt = torch.optim.Adam(
         [
             {"params": [go, bp], "lr": settings.lr_rotation},
-            {"params": [shape], "lr": settings.lr_shape},
+            {"params": [shape_fit], "lr": settings.lr_shape},
             {"params": [transl], "lr": settings.lr_transl_m},
         ]
     )
@@ -373,6 +378,7 @@ def fit_views(body_model: BodyModel, obs: ViewObservations, settings: FitSetting
         # settings over the first half of the steps. Normalised by the final
         # scale, so the quadratic core keeps its weight against the priors.
         wide = 1.0 + (settings.robust_anneal - 1.0) * max(0.0, 1.0 - step / (0.5 * steps))
+        shape = torch.cat([shape_fit, shape_held], dim=-1)
         kp = body_model(
             sixd_to_rotmat(go), sixd_to_rotmat(bp), shape, transl, layouts=[LAYOUT], vertex_ids=()
         ).keypoints[LAYOUT]
@@ -408,7 +414,7 @@ def fit_views(body_model: BodyModel, obs: ViewObservations, settings: FitSetting
     return FitResult(
         global_orient=sixd_to_rotmat(go.detach()),
         body_pose=sixd_to_rotmat(bp.detach()),
-        shape=shape.detach(),
+        shape=torch.cat([shape_fit.detach(), shape_held], dim=-1),
         transl=transl.detach(),
         loss=final,
     )

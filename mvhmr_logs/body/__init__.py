@@ -20,18 +20,20 @@ def load_body_model(
     name: str = "anny",
     smpl_model_path: str | Path | None = None,
     device: str | torch.device = "cpu",
+    proportions: bool = False,
 ) -> BodyModel:
     """The body model ``name`` on ``device``.
 
-    ``"anny"``: the embedded Anny (first use builds anny's cache, about a minute).
+    ``"anny"``: the embedded Anny (first use builds anny's cache, about a minute); with
+    ``proportions``, its shape also holds the limb and back proportions (``ANNY_PROPORTIONS``).
     ``"smpl"``: SMPL through smplx from ``smpl_model_path`` (a ``.pkl``/``.npz``
     model file, or a folder holding ``SMPL_NEUTRAL.pkl``/``.npz``); raises
     ``ModelFileError`` naming what to get when it is missing or malformed.
     """
     if name == "anny":
-        from mvhmr_logs.body.anny import AnnyBody
+        from mvhmr_logs.body.anny import ANNY_PROPORTIONS, AnnyBody
 
-        return AnnyBody().to(device)
+        return AnnyBody(local_changes=ANNY_PROPORTIONS if proportions else ()).to(device)
     if name == "smpl":
         from mvhmr_logs.body.smpl import SMPLBody
 

@@ -21,8 +21,20 @@ parameters ``gender, age, muscle, weight, height, proportions`` as offsets
 from :data:`ANNY_REFERENCE_PHENOTYPE` (all 0.5 but age 2/3, Anny's "young"
 adult anchor), so ``shape = 0`` is a gender-neutral young adult of average
 build. Phenotypes are clamped to Anny's range [0, 1] (age: [-1/3, 1]), so
-``shape`` beyond it has no effect and zero gradient. Race, breast and local
-changes stay at Anny's defaults.
+``shape`` beyond it has no effect and zero gradient. Race and breast stay at
+Anny's defaults.
+
+**Local changes** (optional, ``AnnyBody(local_changes=...)``): Anny's own
+MakeHuman "local change" blend shapes, appended to ``shape`` after the six
+phenotypes, each a value in about [-1, 1] (0 = none; positive blends the
+"incr" target, negative the "decr" one, as anny does). :data:`ANNY_PROPORTIONS`
+are the ones that change bone lengths: upper/lower arm and leg, shoulder and
+hip width, neck and back length. They give a person's limb proportions, which
+the six phenotypes tie together (``load_body_model("anny", proportions=True)``).
+``process`` does not fit them: tried (per frame in the TTA, and as a subject
+value learnt from a sample of the run), they took up the detector's keypoint
+offsets as limb lengths (``mvhmr-logs demo``: legs 3-5 cm long, MPJPE +4 to
++7 mm, also for subjects rendered with random proportions).
 
 **Speed.** The forward evaluates only the vertices the requested layouts and
 ``vertex_ids`` need: the phenotype blend shapes and the skinning weights are
@@ -63,29 +75,40 @@ ANNY_POSED_BONES: tuple[str, ...] = (
 )
 ANNY_SHAPE_NAMES: tuple[str, ...] = ("gender", "age", "muscle", "weight", "height", "proportions")
 ANNY_REFERENCE_PHENOTYPE: tuple[float, ...] = (0.5, 2.0 / 3.0, 0.5, 0.5, 0.5, 0.5)
+# anny local changes that move bone heads (lengths of the limbs and back, widths of shoulders and hips)
+ANNY_PROPORTIONS: tuple[str, ...] = (
+    "measure-upperarm-length-incr", "measure-lowerarm-length-incr",
+    "measure-upperleg-height-incr", "measure-lowerleg-height-incr",
+    "measure-shoulder-dist-incr", "hip-scale-horiz-incr",
+    "measure-neck-height-incr", "measure-napetowaist-dist-incr",
+)
 # canonical = C @ anny: x stays (the body's left), y = anny z (up), z = -anny y (forward)
 ANNY_TO_CANONICAL = ((1.0, 0.0, 0.0), (0.0, 0.0, 1.0), (0.0, -1.0, 0.0))
 # MakeHuman base-mesh vertices 0..13379 are the skin ("body" group); higher ones are helpers (eyes, tongue)
 _SKIN_BASE_VERTEX_END = 13380
 
 
-def _load_anny_source():  # -> anny.Anny
+def _load_anny_source(local_changes: Sequence[str] = ()):  # -> anny.Anny
     import anny
 
-    return anny.Anny(rig="anny", topology="anny", skinning_method="lbs")
+    return anny.Anny(rig="anny", topology="anny", skinning_method="lbs",
+                     local_changes=list(local_changes) if local_changes else "none")
 
 
 class AnnyBody(BodyModel):
-    """Anny with ``J = 25`` posed bones and ``S = 6`` phenotype shape parameters (see the module doc)."""
+    """Anny with ``J = 25`` posed bones and ``S = 6`` phenotype shape parameters, then any local changes
+    (see the module doc)."""
 
     name = "anny"
 
-    def __init__(self, source=None) -> None:
-        """``source``: an ``anny.Anny`` instance to wrap (default: built/loaded from anny's cache)."""
+    def __init__(self, source=None, local_changes: Sequence[str] = ()) -> None:
+        """``source``: an ``anny.Anny`` instance to wrap (default: built/loaded from anny's cache, with
+        ``local_changes``); ``local_changes``: anny local-change labels to append to ``shape``, in this
+        order (they must be among ``source``'s)."""
         super().__init__()
         from anny.models.phenotype import make_phenotype_anchors
 
-        src = source if source is not None else _load_anny_source()
+        src = source if source is not None else _load_anny_source(local_changes)
         f32 = torch.float32
         labels = list(src.bone_labels)
         parents = list(src.bone_parents)
@@ -95,10 +118,15 @@ class AnnyBody(BodyModel):
         if list(src.phenotype_labels) != list(ANNY_SHAPE_NAMES):
             raise RuntimeError(f"anny phenotypes {src.phenotype_labels} != {ANNY_SHAPE_NAMES}")
 
+        src_local = list(getattr(src, "local_change_labels", []))
+        unknown = [lab for lab in local_changes if lab not in src_local]
+        if unknown:
+            raise ValueError(f"anny source lacks local changes {unknown}; it has {len(src_local)}")
+        self.local_changes = tuple(local_changes)
         self.body_pose_joint_names = ANNY_POSED_BONES
-        self.shape_names = ANNY_SHAPE_NAMES
+        self.shape_names = ANNY_SHAPE_NAMES + self.local_changes
         self.num_body_joints = len(ANNY_POSED_BONES)
-        self.shape_dim = len(ANNY_SHAPE_NAMES)
+        self.shape_dim = len(self.shape_names)
         self.num_vertices = int(src.template_vertices.shape[0])
         self.phenotype_labels = list(src.phenotype_labels)
 
@@ -132,10 +160,17 @@ class AnnyBody(BodyModel):
         dense = torch.zeros(V, len(group_bones), dtype=torch.float64).scatter_add_(1, gmap[vbi], vbw)
         self.register_buffer("skin_weights", dense.to(f32), persistent=False)  # [V, G]
         self.register_buffer("template", src.template_vertices.to(f32), persistent=False)  # [V, 3] anny frame
-        self.register_buffer("blendshapes", src.blendshapes.to(f32), persistent=False)  # [Cb, V, 3]
+        # blend-shape rows: the phenotype ones, then (incr, decr) per local change of ours, in our order
+        n_pheno = src.blendshapes.shape[0] - 2 * len(src_local)
+        rows = list(range(n_pheno)) + [n_pheno + 2 * src_local.index(lab) + k
+                                       for lab in self.local_changes for k in (0, 1)]
+        rows_t = torch.tensor(rows, dtype=torch.long)
+        self._num_pheno_coeffs = n_pheno
+        self.register_buffer("blendshapes", src.blendshapes[rows_t].to(f32), persistent=False)  # [Cb, V, 3]
         gb = torch.tensor(group_bones, dtype=torch.long)
         self.register_buffer("heads_template", src.template_bone_heads[gb].to(f32), persistent=False)
-        self.register_buffer("heads_blend", src.bone_heads_blendshapes[:, gb].to(f32), persistent=False)
+        heads_blend = src.bone_heads_blendshapes[rows_t][:, gb]
+        self.register_buffer("heads_blend", heads_blend.to(f32), persistent=False)
         self.register_buffer("pheno_mask", src.stacked_phenotype_blend_shapes_mask.to(f32), persistent=False)
         if any(lab in ("african", "asian", "caucasian") for lab in src.phenotype_labels):
             raise RuntimeError("AnnyBody expects anny's default phenotypes (race held at its default)")
@@ -176,6 +211,11 @@ class AnnyBody(BodyModel):
         """``[V]`` bool: the skin, without the helper geometry (eyes, teeth, tongue)."""
         return self.skin_mask
 
+    @property
+    def monocular_shape_dim(self) -> int:
+        """The six phenotypes; the local changes are a subject's, fitted across views."""
+        return len(ANNY_SHAPE_NAMES)
+
     def consistency_vertex_ids(self) -> torch.Tensor:
         """A fixed set of 256 skin vertices spread evenly over the body (farthest-point sampling on the
         reference-shape rest mesh, seeded at the vertex nearest the root), for vertex-consistency losses."""
@@ -183,7 +223,7 @@ class AnnyBody(BodyModel):
 
     def phenotype(self, shape: torch.Tensor) -> torch.Tensor:
         """Anny phenotype values ``[..., 6]`` (``ANNY_SHAPE_NAMES`` order) for ``shape``."""
-        return shape + self.reference_phenotype
+        return shape[..., : len(ANNY_SHAPE_NAMES)] + self.reference_phenotype
 
     def forward(
         self,
@@ -290,7 +330,13 @@ class AnnyBody(BodyModel):
         for f in factors[1:]:
             w = w * f
         w = w.T  # [B, K]
-        return w if self.pheno_proj is None else w @ self.pheno_proj
+        w = w if self.pheno_proj is None else w @ self.pheno_proj
+        if not self.local_changes:
+            return w
+        # anny's split of a local change into its incr/decr targets (relu each way)
+        local = shape[:, len(ANNY_SHAPE_NAMES):]
+        split = torch.stack([local.clamp(min=0), (-local).clamp(min=0)], dim=-1).reshape(B, -1)
+        return torch.cat([w, split], dim=1)
 
     def _chain(self, heads: torch.Tensor, D: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Skinning transforms ``T_g = T_parent ∘ rot(D_g about h_g)``, ``T_root = [I | -h_root]``,
@@ -385,8 +431,9 @@ class AnnyBody(BodyModel):
         verts = self.template + torch.einsum("bc,cvd->bvd", coeffs, self.blendshapes)[0]
         heads = (self.heads_template + torch.einsum("bc,cgd->bgd", coeffs, self.heads_blend))[0]
         root = heads[0]
+        n = self._num_pheno_coeffs  # zero shape: the local changes' coefficients are 0
         all_heads = src.template_bone_heads.float() + torch.einsum(
-            "c,cgd->gd", coeffs[0], src.bone_heads_blendshapes.float())
+            "c,cgd->gd", coeffs[0, :n], src.bone_heads_blendshapes[:n].float())
         C = self.C
         return {
             "vertices": (verts - root) @ C.T,

@@ -116,6 +116,12 @@ class BodyModel(torch.nn.Module, ABC):
         layouts and ``vertex_ids`` need are evaluated when the model can do so.
         """
 
+    @property
+    def monocular_shape_dim(self) -> int:
+        """How many leading ``shape`` values one view's fit estimates; the rest (a subject's
+        proportions, Anny's local changes) stay at zero there and only a multi-view fit moves them."""
+        return self.shape_dim
+
     def zero_params(self, *batch: int, device: torch.device | str | None = None) -> dict[str, torch.Tensor]:
         """Rest pose and mean shape as rotation matrices, for ``batch`` leading dims."""
         eye = torch.eye(3, device=device)

@@ -32,7 +32,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import torch
 
 from mvhmr_logs.body.base import BodyModel
 from mvhmr_logs.errors import InputError
@@ -205,7 +204,6 @@ def score_tracks(tracks_path: str | Path, truth: dict, body: BodyModel) -> dict[
     import pyarrow.parquet as pq
 
     from mvhmr_logs.eval.benchmark import body_errors_mm
-    from mvhmr_logs.geometry.rotations import axis_angle_to_rotmat
 
     table = pq.read_table(tracks_path).to_pylist()
     by_frame = {f["frame_index"]: f for f in truth["frames"]}
@@ -214,15 +212,7 @@ def score_tracks(tracks_path: str | Path, truth: dict, body: BodyModel) -> dict[
     for row in table:
         if row["person_id"] != 0 or row["frame_index"] not in by_frame:
             continue
-        go = axis_angle_to_rotmat(torch.tensor(row["global_orient"], dtype=torch.float32))
-        bp = axis_angle_to_rotmat(torch.tensor(row["body_pose"], dtype=torch.float32).reshape(-1, 3))
-        params = {
-            "global_orient": go.numpy(),
-            "body_pose": bp.numpy(),
-            "shape": np.asarray(row["shape"]),
-            "transl": np.asarray(row["transl"]),
-        }
-        pred, _, _ = pose_body(body, params)
+        pred = np.asarray(row["joints3d"], np.float64)[-J1:]  # the skeleton: the root, then posed joints
         gt = np.asarray(by_frame[row["frame_index"]]["joints3d"])
         ref = row["frame_of_reference"]
         if ref != "world":
