@@ -33,6 +33,15 @@ L_virtual_2d term too: 14.85, 7.87, 15.95, 10.16 (+1.47 px). Runs that differ on
 calibration sample move cam03 and cam04 by about 0.5 px. Per joint (default), the hips, elbows and
 left ankle are ahead of DLT; the shoulders (9.8 / 8.2, 11.1 / 9.6), the right knee (10.7 / 9.1) and
 the face points (about 1 px) behind.
+
+Tried since, none closing cam03 / cam04 (2026-12-17, same machine): the subject's proportions
+(Anny local changes, ``load_body_model("anny", proportions=True)``) learnt from two extra fits of
+the sample: 13.33, 6.70, 15.99, 8.70 (+0.44 px; body joints +0.10 against +0.27, but demo MPJPE
++4 to +7 mm, see body/anny.py). Temporal Gaussian smoothing of the tracked joints (offline, on
+this default's tracks; 60 fps): sigma 1 / 2 / 3 frames, mean gap +0.22 / +0.13 / +0.09 px, cam03
+and cam04 still +0.57 and +0.60 at 3. More TTA steps (every 2nd frame set, cam03 and cam04 only):
+400 and 800 steps 0.1-0.2 px closer than 200; weaker consistency or virtual-view weights, a
+larger virtual-view learning rate: within the noise.
 """
 
 from __future__ import annotations
