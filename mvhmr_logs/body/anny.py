@@ -213,7 +213,7 @@ class AnnyBody(BodyModel):
 
     @property
     def monocular_shape_dim(self) -> int:
-        """The six phenotypes; the local changes are a subject's, fitted across views."""
+        """The six phenotypes; the local changes are a subject's, for a multi-view fit (the TTA) to move."""
         return len(ANNY_SHAPE_NAMES)
 
     def consistency_vertex_ids(self) -> torch.Tensor:
