@@ -21,6 +21,7 @@ their DLT lands inside the head, where no body surface is; triangulation
 reproduces such biases in an unseen view, a body model cannot.
 
     python tools/heldout_camera.py ../shared/data/pose2sim_single_foxglove.mcap --out heldout/ [--steps N]
+        [--held cam03,cam04]
 
 Measured on that recording (all 100 frame sets, defaults, 2 CPU cores, 2026-12-17), median px,
 tracks / DLT of the other three, all 17 COCO joints: cam01 13.17 / 13.44, cam02 6.64 / 6.83,
@@ -116,6 +117,7 @@ def main() -> None:
     parser.add_argument("--every", type=int, default=1, help="keep every N-th frame set (default: all)")
     parser.add_argument("--detector", default="blazepose")
     parser.add_argument("--batch-frames", type=int, default=16)
+    parser.add_argument("--held", default=None, help="cameras to hold out in turn, a,b (default: every one)")
     args = parser.parse_args()
 
     t0 = time.perf_counter()
@@ -128,7 +130,12 @@ def main() -> None:
     body_mask = np.array([COCO17[i] not in FACE_POINTS for i in coco_idx])
     table, body_table = {}, {}
     per_joint_ours, per_joint_dlt = [], []
-    for held in sorted(cameras):
+    held_out = sorted(cameras) if args.held is None else [c for c in args.held.split(",") if c.strip()]
+    held_out = [c.strip() for c in held_out]
+    unknown = [c for c in held_out if c not in cameras]
+    if unknown:
+        parser.error(f"--held: {args.recording} has no {', '.join(unknown)}; it has {', '.join(cameras)}")
+    for held in held_out:
         others = tuple(c for c in sorted(cameras) if c != held)
         out = args.out / f"without_{held}"
         t1 = time.perf_counter()
