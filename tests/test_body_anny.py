@@ -53,46 +53,42 @@ def test_zero_pose_mean_shape_is_the_template(anny_body) -> None:
     assert 1.5 < float(height) < 1.95
 
 
-def test_matches_anny_native_forward(anny_body, gen: torch.Generator) -> None:
+def _anny_native_vertices(body, body_pose: torch.Tensor, shape: torch.Tensor) -> torch.Tensor:
+    """Anny's own forward of the same bodies (rest-orientation reference, its local changes from
+    ``shape`` past the phenotypes), in our canonical frame."""
     from mvhmr_logs.body.anny import _load_anny_source
 
-    src = _load_anny_source().to(torch.float32)
+    src = _load_anny_source(body.local_changes).to(torch.float32)
     src.reference_bone_orientations = None  # rest-orientation reference: zero pose == rest, as ours
-    p = _random_params(anny_body, 3, gen)
-    ours = anny_body(torch.eye(3).expand(3, 3, 3), p["body_pose"], p["shape"])
-    C = anny_body.C
-    deltas = torch.eye(4).repeat(3, src.bone_count, 1, 1)
+    C = body.C
+    deltas = torch.eye(4).repeat(body_pose.shape[0], src.bone_count, 1, 1)
     for j, bone in enumerate(ANNY_POSED_BONES):
-        deltas[:, src.bone_labels.index(bone), :3, :3] = C.T @ p["body_pose"][:, j] @ C
-    native = src(pose_parameters=deltas, phenotype_kwargs=anny_body.phenotype(p["shape"]))
+        deltas[:, src.bone_labels.index(bone), :3, :3] = C.T @ body_pose[:, j] @ C
+    local = {name: shape[:, 6 + i] for i, name in enumerate(body.local_changes)}
+    native = src(
+        pose_parameters=deltas, phenotype_kwargs=body.phenotype(shape), local_changes_kwargs=local or None
+    )
     # anny's root transform also undoes the root's per-shape rest orientation R0; ours does not
     R0 = native["rest_bone_poses"][:, 0, :3, :3]
-    native_canonical = (native["vertices"] @ R0.transpose(-1, -2)) @ C.T
-    assert (native_canonical - ours.vertices).abs().max() < 1e-5
+    return (native["vertices"] @ R0.transpose(-1, -2)) @ C.T
+
+
+def test_matches_anny_native_forward(anny_body, gen: torch.Generator) -> None:
+    p = _random_params(anny_body, 3, gen)
+    ours = anny_body(torch.eye(3).expand(3, 3, 3), p["body_pose"], p["shape"])
+    native = _anny_native_vertices(anny_body, p["body_pose"], p["shape"])
+    assert (native - ours.vertices).abs().max() < 1e-5
 
 
 def test_proportions_match_anny_native_forward_with_local_changes(anny_proportions_body, gen) -> None:
-    from mvhmr_logs.body.anny import _load_anny_source
-
     body = anny_proportions_body
     assert body.shape_names == ANNY_SHAPE_NAMES + ANNY_PROPORTIONS and body.shape_dim == 14
     assert body.monocular_shape_dim == 6
-    src = _load_anny_source(ANNY_PROPORTIONS).to(torch.float32)
-    src.reference_bone_orientations = None
     p = _random_params(body, 3, gen)
     p["shape"][:, 6:] = torch.linspace(-0.8, 0.8, 3 * 8).reshape(3, 8)  # both signs: incr and decr targets
     ours = body(torch.eye(3).expand(3, 3, 3), p["body_pose"], p["shape"])
-    C = body.C
-    deltas = torch.eye(4).repeat(3, src.bone_count, 1, 1)
-    for j, bone in enumerate(ANNY_POSED_BONES):
-        deltas[:, src.bone_labels.index(bone), :3, :3] = C.T @ p["body_pose"][:, j] @ C
-    local = {name: p["shape"][:, 6 + i] for i, name in enumerate(ANNY_PROPORTIONS)}
-    native = src(
-        pose_parameters=deltas, phenotype_kwargs=body.phenotype(p["shape"]), local_changes_kwargs=local
-    )
-    R0 = native["rest_bone_poses"][:, 0, :3, :3]
-    native_canonical = (native["vertices"] @ R0.transpose(-1, -2)) @ C.T
-    assert (native_canonical - ours.vertices).abs().max() < 1e-5
+    native = _anny_native_vertices(body, p["body_pose"], p["shape"])
+    assert (native - ours.vertices).abs().max() < 1e-5
 
 
 def test_proportions_change_the_bones_they_name(anny_body, anny_proportions_body) -> None:

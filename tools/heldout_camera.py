@@ -130,8 +130,9 @@ def main() -> None:
     body_mask = np.array([COCO17[i] not in FACE_POINTS for i in coco_idx])
     table, body_table = {}, {}
     per_joint_ours, per_joint_dlt = [], []
-    held_out = sorted(cameras) if args.held is None else [c for c in args.held.split(",") if c.strip()]
-    held_out = [c.strip() for c in held_out]
+    held_out = (
+        sorted(cameras) if args.held is None else [c.strip() for c in args.held.split(",") if c.strip()]
+    )
     unknown = [c for c in held_out if c not in cameras]
     if unknown:
         parser.error(f"--held: {args.recording} has no {', '.join(unknown)}; it has {', '.join(cameras)}")

@@ -218,7 +218,7 @@ def score_tracks(tracks_path: str | Path, truth: dict, body: BodyModel) -> dict[
         if ref != "world":
             cam = truth["cameras"][ref]
             gt = gt @ np.asarray(cam["R_world_to_cam"]).T + np.asarray(cam["t_world_to_cam"])
-        m, p, _ = body_errors_mm(pred[:J1], gt, None, None, body)
+        m, p, _ = body_errors_mm(pred, gt, None, None, body)
         mp.append(m)
         pa.append(p)
     if not mp:
