@@ -43,6 +43,26 @@ this default's tracks; 60 fps): sigma 1 / 2 / 3 frames, mean gap +0.22 / +0.13 /
 and cam04 still +0.57 and +0.60 at 3. More TTA steps (every 2nd frame set, cam03 and cam04 only):
 400 and 800 steps 0.1-0.2 px closer than 200; weaker consistency or virtual-view weights, a
 larger virtual-view learning rate: within the noise.
+
+Why cam03 and cam04 stay behind (2026-12-17, every 2nd frame set unless said; the lab baseline
+is cam01 -0.29, cam02 -0.14, cam03 +0.68, cam04 +0.31 px): in cam03 both our tracks and DLT miss
+its detections by a median (-12, -7) px signed, so cam03 disagrees with the other cameras'
+calibration by about 14 px, and that sets its floor. The rig punishes robust fits: an L1 (IRLS)
+triangulation of the same three cameras predicts the held-out one worse than DLT, 14.06, 6.90,
+15.31, 10.08 px against 13.44, 6.83, 14.86, 7.84 (all frame sets); cam01 and cam03 look along
+nearly the same line (their pair alone: 21.4 px in cam04). Yet making our 2D terms quadratic up
+to ~35 px (pseudo-Huber, lambda 500) did not help (mean gap +0.20, +0.17 without the virtual-view
+consistency); nor did weighting 2D points by confidence (lab -0.15, but all frame sets +0.44 and
+demo MPJPE 26.3 -> 27.6 mm), gating the virtual view's pose consensus where two calibrated views
+see a limb (+0.84 on cam03 / cam04 against +0.50), solving the landmarks against each target's
+triangulation information rather than in metres (+0.43), a second landmark round (+0.76), hips
+redefined with their own ridge (+0.70), or a Butterworth 6 Hz zero-lag filter of the default
+tracks (all frame sets, the filter Pose2Sim uses: cam03 15.62, cam04 8.73). Refining the cameras'
+extrinsics from the subject's triangulated keypoints (soft prior) makes DLT worse in three of four
+held-out cameras (cam04 7.84 -> 9.05): the detector's points are view-dependent, so the person is
+no calibration target at this precision. In cam04 our head and shoulders sit about 1 cm lower
+than DLT's; the right elbow in cam03 (frames 32-46) is where DLT's forearm is 4 cm longer than
+the body's.
 """
 
 from __future__ import annotations
