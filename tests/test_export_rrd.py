@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import rerun as rr
 
-from mvhmr_logs.export.rrd import BodyVisual, FrameVisual, RrdWriter
+from mvhmr_logs.export.rrd import BodyVisual, FrameVisual, RrdWriter, rows_per_entity
 from mvhmr_logs.export.schema import coco17_names
 from mvhmr_logs.types import CameraModel
 
@@ -82,3 +82,65 @@ def test_rrd_holds_expected_entities(tmp_path, images) -> None:
     assert f"/cam01/{plane}/keypoints/detected" in text
     assert f"/cam01/{plane}/keypoints/fitted" in text
     assert ("EncodedImage:blob" in text) == (images != "none")
+
+
+def _write_chunks(writer: RrdWriter, chunks: range, rng: np.random.Generator) -> None:
+    for chunk in chunks:
+        writer.begin_chunk(chunk)
+        visual = FrameVisual(
+            frame_index=chunk,
+            timestamp_ns=1_700_000_000_000_000_000 + chunk * 16_666_667,
+            detected={"cam01": np.c_[rng.uniform(0, 48, (17, 2)), np.ones(17)]},
+            bodies=[BodyVisual(0, "world", rng.normal(size=(17, 3)))],
+        )
+        writer.log_frame(visual)
+        writer.end_chunk()
+
+
+def test_run_rrd_is_merged_on_a_geometric_schedule_and_holds_every_chunk(tmp_path, monkeypatch) -> None:
+    import mvhmr_logs.export.rrd as rrd_module
+
+    calls: list[int] = []
+    merge_files = RrdWriter._merge_files
+    monkeypatch.setattr(
+        RrdWriter, "_merge_files", lambda self, files: (calls.append(len(files)), merge_files(self, files))
+    )
+    cams = {"cam01": _camera("cam01", 0.0)}
+    writer = RrdWriter(
+        tmp_path, cameras=cams, joint_names=JOINTS, faces=None, images="none", recording_id="test-rec"
+    )
+    writer.write_header()
+    _write_chunks(writer, range(40), np.random.default_rng(0))
+    # merged after chunks 1-4 (each), then when the new ones reach a quarter of those merged:
+    # far fewer merges than chunks, and never all parts at once after the first
+    assert len(calls) < 20 and max(calls[1:]) <= 1 + int(rrd_module.MERGE_FRACTION * 40) + 1
+    partial = rows_per_entity(writer.path)["/world/bodies/person_0/joints"]
+    assert 40 * (1 - rrd_module.MERGE_FRACTION) <= partial < 40  # valid, lagging by under a quarter
+    writer.finish(keep_parts=True)
+    assert rows_per_entity(writer.path)["/world/bodies/person_0/joints"] == 40
+    _entities_and_timelines(writer.path)  # one recording, one blueprint
+
+
+def test_a_resumed_writer_rebuilds_run_rrd_from_the_parts_without_duplicates(tmp_path, monkeypatch) -> None:
+    import mvhmr_logs.export.rrd as rrd_module
+
+    monkeypatch.setattr(rrd_module, "MERGE_BATCH", 3)  # the rebuild takes several merge calls
+    cams = {"cam01": _camera("cam01", 0.0)}
+
+    def writer() -> RrdWriter:
+        return RrdWriter(
+            tmp_path, cameras=cams, joint_names=JOINTS, faces=None, images="none", recording_id="test-rec"
+        )
+
+    first = writer()
+    first.write_header()
+    _write_chunks(first, range(12), np.random.default_rng(0))
+    # the crash: chunk 11 was merged, then redone by the resumed run (same index, same data)
+    second = writer()
+    second.write_header()
+    _write_chunks(second, range(11, 14), np.random.default_rng(1))
+    second.finish()
+    rows = rows_per_entity(second.path)
+    assert rows["/world/bodies/person_0/joints"] == 14
+    assert rows["/cam01/image/keypoints/detected"] == 14
+    _entities_and_timelines(second.path)

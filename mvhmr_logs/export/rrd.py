@@ -19,8 +19,17 @@ frame of reference (``world``, or the camera frame in calibration-free runs),
 images (and the 2D overlays, scaled) in their own plane ``/<cam>/thumb``.
 
 Each chunk is its own ``run.parts/chunk-N.rrd`` (plus ``header.rrd`` with the
-cameras and the blueprint); ``run.rrd`` is rebuilt from the parts with
-``rerun rrd merge`` into a temporary file and renamed, like tracks.parquet.
+cameras and the blueprint). ``run.rrd`` is merged from them with ``rerun rrd
+merge`` into a temporary file and renamed, like tracks.parquet, on a geometric
+schedule: the chunks finished since the last merge are merged into the current
+``run.rrd`` once they number at least ``MERGE_FRACTION`` of the chunks it
+already holds. Rebuilding it from every part after every chunk, as a
+first version did, costs time quadratic in the run's length (about 200 kB per
+frame set with thumbnails: a 10-minute 60 fps recording would spend more time
+merging than fitting); this way each byte is merged about ``1 + 1 / MERGE_FRACTION``
+times, and a crashed run's ``run.rrd`` is valid but may lack its last chunks,
+which the parts still hold: a resumed run rebuilds ``run.rrd`` from all of them
+once (in batches of ``MERGE_BATCH`` files), then goes on merging incrementally.
 """
 
 from __future__ import annotations
@@ -67,6 +76,8 @@ COCO_EDGES = (
 DETECTED_COLOR = (255, 200, 0)
 FITTED_COLOR = (0, 200, 255)
 BODY_COLOR = (120, 180, 255)
+MERGE_FRACTION = 0.25
+MERGE_BATCH = 256  # files per `rerun rrd merge` call when rebuilding (bounded command lines)
 
 
 def frame_name(camera: CameraModel) -> str:
@@ -99,6 +110,16 @@ class FrameVisual:
     detected: Mapping[str, np.ndarray] = field(default_factory=dict)
     fitted: Mapping[str, np.ndarray] = field(default_factory=dict)
     bodies: Sequence[BodyVisual] = ()
+
+
+def rows_per_entity(path: Path) -> dict[str, int]:
+    """What an .rrd holds over time: the number of temporal rows per entity path (static ones left out)."""
+    rows: dict[str, int] = {}
+    for line in rr.chunk.RrdReader(path).store().summary().splitlines():
+        entity, _, rest = line.partition(" rows=")
+        if rest and "static=False" in rest:
+            rows[entity] = rows.get(entity, 0) + int(rest.split()[0])
+    return rows
 
 
 def _rerun_executable() -> str:
@@ -143,6 +164,9 @@ class RrdWriter:
         index = {n: i for i, n in enumerate(self.joint_names)}
         self.edges = [(index[a], index[b]) for a, b in COCO_EDGES if a in index and b in index]
         self._rec: rr.RecordingStream | None = None
+        # chunk parts already in run.rrd; None until this writer has built run.rrd itself (a
+        # run.rrd left by an earlier process may lack parts, or hold a chunk it redid)
+        self._merged: set[str] | None = None
         self._tf_logged = False
         self._faces_logged: set[int] = set()
 
@@ -265,20 +289,44 @@ class RrdWriter:
         self._faces_logged = set()
 
     def end_chunk(self) -> None:
-        """Finish the chunk's part and rebuild run.rrd from all parts."""
+        """Finish the chunk's part; merge the new parts into run.rrd when the schedule says so."""
         assert self._rec is not None
         self._close(self._rec, self._part)
         self._rec = None
-        self.merge()
+        pending = self._pending()
+        if self._merged is None or len(pending) >= max(1, MERGE_FRACTION * len(self._merged)):
+            self.merge()
+
+    def _chunk_parts(self) -> list[Path]:
+        return sorted(self.parts_dir.glob("chunk-*.rrd"))
+
+    def _pending(self) -> list[Path]:
+        merged = self._merged or set()
+        return [p for p in self._chunk_parts() if p.name not in merged]
 
     def merge(self) -> None:
-        parts = [self.parts_dir / "header.rrd", *sorted(self.parts_dir.glob("chunk-*.rrd"))]
-        parts = [p for p in parts if p.exists()]
-        if not parts:
+        """Bring run.rrd up to date with the parts: the new ones merged into it, or, the first time
+        in this writer, all of them from scratch."""
+        header = self.parts_dir / "header.rrd"
+        if self._merged is None:
+            base, pending = None, ([header] if header.exists() else []) + self._chunk_parts()
+            self._merged = set()
+        else:
+            base, pending = self.path, self._pending()
+            if not pending:
+                return
+        if not pending and base is None:
             return
+        for start in range(0, len(pending), MERGE_BATCH):
+            batch = pending[start : start + MERGE_BATCH]
+            self._merge_files(([base] if base is not None else []) + batch)
+            base = self.path
+            self._merged.update(p.name for p in batch if p.name.startswith("chunk-"))
+
+    def _merge_files(self, files: Sequence[Path]) -> None:
         tmp = self.path.with_name("run.rrd.tmp")
         result = subprocess.run(
-            [_rerun_executable(), "rrd", "merge", *map(str, parts), "-o", str(tmp)],
+            [_rerun_executable(), "rrd", "merge", *map(str, files), "-o", str(tmp)],
             capture_output=True,
             text=True,
             check=False,
