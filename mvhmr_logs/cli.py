@@ -94,7 +94,7 @@ def process_cmd(
     body_model: str = typer.Option(None, "--body-model", help="anny (default) | smpl."),
     smpl_model: str = typer.Option(None, "--smpl-model", help="Your SMPL model file."),
     device: str = typer.Option(None, "--device", help="auto (default: CUDA when available) | cpu | cuda."),
-    batch_frames: int = typer.Option(None, "--batch-frames", help="Frame sets per chunk (default 16)."),
+    batch_frames: int = typer.Option(None, "--batch-frames", help="Frame sets per chunk (default 32)."),
     rrd_images: str = typer.Option(None, "--rrd-images", help="none | thumb (default) | full."),
     overwrite: bool = typer.Option(None, "--overwrite", help="Start again instead of resuming."),
     quiet: bool = typer.Option(None, "--quiet", help="No progress output."),

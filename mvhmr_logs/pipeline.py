@@ -30,7 +30,7 @@ from mvhmr_logs.errors import ConfigError, InputError
 from mvhmr_logs.export.chunked import ChunkRecord
 from mvhmr_logs.export.options import ProcessOptions
 from mvhmr_logs.export.parquet import TraceRows, TracksWriter, finite_rows, tracks_metadata
-from mvhmr_logs.export.rrd import APPLICATION_ID, BodyVisual, FrameVisual, RrdWriter, frame_name
+from mvhmr_logs.export.rrd import APPLICATION_ID, BodyVisual, FrameVisual, RrdWriter, frame_name, thumbnail
 from mvhmr_logs.export.runinfo import RunStats, write_run_json
 from mvhmr_logs.export.views import reproject_all
 from mvhmr_logs.ingest import IngestOptions, open_recording
@@ -198,21 +198,24 @@ class Pipeline:
         self, framesets: Sequence[FrameSet], stats: RunStats, timer: _Timer, want_images: bool
     ) -> tuple[list[FrameSet], list[Detections], dict[int, Detections], dict[int, dict[str, np.ndarray]]]:
         """Detection and subject selection; the frame sets (and their detections) seen in enough views,
-        every frame set's detections and, with ``want_images``, its decoded images."""
+        every frame set's detections and, with ``want_images``, its images as run.rrd will log them
+        (thumbnails with ``--rrd-images thumb``). Only those are held for the chunk: the frame sets
+        handed on keep their lazy images, so a chunk never holds its full decoded frames."""
         kept_fs: list[FrameSet] = []
         kept_det: list[Detections] = []
         images: dict[int, dict[str, np.ndarray]] = {}
         all_det: dict[int, Detections] = {}
-        for fs in framesets:
-            decoded: dict[str, np.ndarray] = {}
+        keep = thumbnail if self.options.rrd_images == "thumb" else (lambda image: image)
+        for source in framesets:
+            fs, decoded = source, {}
             if want_images:  # decode once, for the detector and for run.rrd
-                fs = _caching_images(fs, decoded)
+                fs = _caching_images(source, decoded)
             with timer("detect"):
                 det = self.detector.detect(fs)
                 det = self.select(fs, det)
             all_det[fs.frame_index] = det
             if want_images:
-                images[fs.frame_index] = {c: fs.images[c].decode() for c in fs.images}
+                images[fs.frame_index] = {c: keep(fs.images[c].decode()) for c in fs.images}
             seen = [c for c in fs.camera_names if _sees_subject(det.subject(c))]
             if not seen:
                 stats.skip("no person detected")
@@ -222,7 +225,7 @@ class Pipeline:
                 continue
             # only the views that see the subject go on
             per_camera = {c: (det.per_camera[c] if c in seen else ()) for c in det.per_camera}
-            kept_fs.append(fs)
+            kept_fs.append(source)
             kept_det.append(Detections(frame_index=det.frame_index, per_camera=per_camera))
         return kept_fs, kept_det, all_det, images
 

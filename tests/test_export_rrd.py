@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import rerun as rr
 
-from mvhmr_logs.export.rrd import BodyVisual, FrameVisual, RrdWriter, rows_per_entity
+from mvhmr_logs.export.rrd import BodyVisual, FrameVisual, RrdWriter, rows_per_entity, thumbnail
 from mvhmr_logs.export.schema import coco17_names
 from mvhmr_logs.types import CameraModel
 
@@ -144,3 +144,13 @@ def test_a_resumed_writer_rebuilds_run_rrd_from_the_parts_without_duplicates(tmp
     assert rows["/world/bodies/person_0/joints"] == 14
     assert rows["/cam01/image/keypoints/detected"] == 14
     _entities_and_timelines(second.path)
+
+
+def test_thumbnails_keep_the_aspect_and_map_to_themselves() -> None:
+    image = np.random.default_rng(0).integers(0, 255, (960, 540, 3), dtype=np.uint8)
+    thumb = thumbnail(image)
+    assert thumb.shape == (320, 180, 3)
+    # the pipeline hands the writer thumbnails already: they must not shrink again
+    assert thumbnail(thumb) is thumb
+    small = image[:100, :80]
+    assert thumbnail(small) is small

@@ -56,7 +56,7 @@ class ProcessOptions:
     body_model: str = "anny"
     smpl_model: Path | None = None
     device: str = "auto"
-    batch_frames: int = 16
+    batch_frames: int = 32
     rrd_images: str = "thumb"
     overwrite: bool = False
     quiet: bool = False

@@ -112,6 +112,16 @@ class FrameVisual:
     bodies: Sequence[BodyVisual] = ()
 
 
+def thumbnail(image: np.ndarray) -> np.ndarray:
+    """``image`` (H, W, 3) as ``--rrd-images thumb`` logs it: longest side ``THUMB_MAX_SIDE`` px
+    (``cv2.INTER_AREA``), or as is when it is no larger (so a thumbnail maps to itself)."""
+    scale = THUMB_MAX_SIDE / max(image.shape[:2])
+    if scale >= 1.0:
+        return image
+    size = (round(image.shape[1] * scale), round(image.shape[0] * scale))
+    return cv2.resize(image, size, interpolation=cv2.INTER_AREA)
+
+
 def rows_per_entity(path: Path) -> dict[str, int]:
     """What an .rrd holds over time: the number of temporal rows per entity path (static ones left out)."""
     rows: dict[str, int] = {}
@@ -375,10 +385,10 @@ class RrdWriter:
         if not self._tf_logged:
             self._log_transforms()
         for cam in self.cameras:
-            root, _, scale = self._plane(cam)
+            root = self._plane(cam)[0]
             image = visual.images.get(cam)
             if self.images != "none" and image is not None:
-                self._log_image(root, image, scale)
+                self._log_image(root, image)
             for proot, _, pscale in self._planes(cam):
                 self._log_overlays(proot, pscale, visual.detected.get(cam), visual.fitted.get(cam))
         for body in visual.bodies:
@@ -409,10 +419,9 @@ class RrdWriter:
                     frame,
                 )
 
-    def _log_image(self, root: str, image: np.ndarray, scale: float) -> None:
-        if scale != 1.0:
-            size = (round(image.shape[1] * scale), round(image.shape[0] * scale))
-            image = cv2.resize(image, size, interpolation=cv2.INTER_AREA)
+    def _log_image(self, root: str, image: np.ndarray) -> None:
+        if self.images == "thumb":
+            image = thumbnail(image)
         quality = 85 if self.images == "full" else 70
         ok, jpeg = cv2.imencode(
             ".jpg", cv2.cvtColor(image, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, quality]
