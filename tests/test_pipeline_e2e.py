@@ -12,6 +12,7 @@ from pipeline_scene import FRAMES, NO_PERSON, ONE_VIEW, write_scene
 
 from mvhmr_logs.errors import ConfigError
 from mvhmr_logs.export.options import ProcessOptions, load_options
+from mvhmr_logs.export.rrd import rows_per_entity
 from mvhmr_logs.export.schema import coco17_names, metadata_keys, tracks_schema
 from mvhmr_logs.export.views import pixel_errors, project_into
 from mvhmr_logs.pipeline import SimulatedCrash, process
@@ -161,6 +162,11 @@ def test_interrupted_run_resumes_to_the_same_table(scene, full_run, tmp_path) ->
                 np.asarray(_flat(a), float), np.asarray(_flat(b), float), atol=1e-5, err_msg=name
             )
     assert resumed.run["framesets"]["read"] == FRAMES
+    # run.rrd too: every frame's entities once, as in the uninterrupted run (the camera transforms
+    # are logged at each run's first frame, so the resumed output holds them twice)
+    rows, full_rows = rows_per_entity(tmp_path / "run.rrd"), rows_per_entity(full_run[0].out_dir / "run.rrd")
+    assert rows.pop("/tf") == 2 * full_rows.pop("/tf")
+    assert rows == full_rows
     # a third run: already complete, nothing redone
     third = process(_options(path, tmp_path))
     assert third.resumed_after_frame is None and third.run["status"] == "complete"
