@@ -118,6 +118,23 @@ def process_cmd(
                    err=True)
 
 
+# -- smooth (export) --------------------------------------------------------------------------------
+@app.command("smooth")
+def smooth_cmd(
+    tracks: str = typer.Argument(..., help="A tracks.parquet written by process."),
+    out: str = typer.Option(None, "-o", "--out", help="Output file (default: <stem>.smoothed.parquet)."),
+    cutoff_hz: float = typer.Option(6.0, "--cutoff-hz", help="Low-pass cut-off, Hz (Pose2Sim's default: 6)."),
+    order: int = typer.Option(4, "--order", help="Butterworth order of one pass (zero-lag: run twice)."),
+) -> None:
+    """Low-pass the tracks over time (zero-lag Butterworth): poses, translations, shapes, joints."""
+    from mvhmr_logs.export.smoothing import smooth_tracks_file
+
+    path, report = smooth_tracks_file(tracks, out, cutoff_hz, order)
+    short = report.runs_too_short
+    typer.echo(f"{path}: {report.rows} rows, {report.runs_filtered} runs filtered at {cutoff_hz:g} Hz"
+               + (f", {short} too short to filter (left as they were)" if short else ""))
+
+
 # -- demo (eval) ------------------------------------------------------------------------------------
 @app.command("demo")
 def demo_cmd(
