@@ -107,6 +107,9 @@ def test_a_gap_splits_the_filter_and_short_runs_are_left_alone() -> None:
     table = table.set_column(i, field, pa.array(transl.astype(np.float32).tolist(), type=field.type))
     stamps = np.asarray(table.column("timestamp_ns").to_pylist())
     assert [len(r) for r in runs_without_gaps(stamps)] == [100, 100, 10]
+    # a calibration-free run whose reference camera changes is cut there too
+    references = np.array(["cam01"] * 50 + ["cam02"] * 50)
+    assert [len(r) for r in runs_without_gaps(stamps[:100], references)] == [50, 50]
     smoothed, report = smooth_tracks(table, cutoff_hz=6.0)
     assert (report.runs_filtered, report.runs_too_short) == (2, 1)
     out = _array(smoothed, "transl")

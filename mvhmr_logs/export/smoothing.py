@@ -4,8 +4,9 @@ What the field does to markerless 3D tracks before analysis (Pose2Sim filters it
 triangulated keypoints with a 4th-order zero-lag Butterworth at 6 Hz by default):
 ``scipy.signal.butter`` + ``sosfiltfilt`` (forward and backward, so no lag), per
 person, over each *run* of frame sets without a gap (a gap: more than
-``GAP_FACTOR`` median frame intervals between consecutive ``timestamp_ns``),
-sampled at that run's median frame rate. Filtered, per element:
+``GAP_FACTOR`` median frame intervals between consecutive ``timestamp_ns``)
+and in one frame of reference (a calibration-free run's reference camera may
+change), sampled at that run's median frame rate. Filtered, per element:
 
 - ``transl`` (m), ``shape`` and ``joints3d`` (m, in the row's frame of reference);
 - ``global_orient`` and ``body_pose``: their rotation matrices, then projected back
@@ -17,8 +18,9 @@ sampled at that run's median frame rate. Filtered, per element:
 (that would need the run's body model and landmark definitions); for motion the
 filter passes, the two agree closely. Unchanged: ids, times, ``views``,
 ``reprojection_error_px`` and ``loss_final`` (figures of the per-frame fit), and
-every row. A run shorter than the filter's padding (``3 * (2 * order + 1)``
-frame sets, what ``sosfiltfilt`` needs) is left as it is and counted. The whole
+every row. A run no longer than the filter's padding (``3 * (2 * sections + 1)``
+frame sets, ``sections = ceil(order / 2)``, scipy's own default) is left as it
+is and counted. The whole
 table is read into memory (about 2.5 kB per row: 0.5 GB per hour of 60 fps).
 """
 
@@ -62,15 +64,18 @@ class SmoothingReport:
         }
 
 
-def runs_without_gaps(timestamps_ns: np.ndarray) -> list[np.ndarray]:
-    """Split sorted frame-set times into runs of consecutive frame sets: index arrays into them."""
+def runs_without_gaps(timestamps_ns: np.ndarray, references: np.ndarray | None = None) -> list[np.ndarray]:
+    """Split sorted frame-set times into runs of consecutive frame sets (index arrays into them),
+    also where ``references`` (each row's frame of reference) changes."""
     if len(timestamps_ns) == 0:
         return []
     dt = np.diff(timestamps_ns.astype(np.int64))
     if len(dt) == 0:
         return [np.arange(1)]
-    breaks = np.nonzero(dt > GAP_FACTOR * np.median(dt))[0] + 1
-    return np.split(np.arange(len(timestamps_ns)), breaks)
+    cut = dt > GAP_FACTOR * np.median(dt)
+    if references is not None:
+        cut |= references[1:] != references[:-1]
+    return np.split(np.arange(len(timestamps_ns)), np.nonzero(cut)[0] + 1)
 
 
 def _column(table: pa.Table, name: str, rows: np.ndarray) -> np.ndarray:
@@ -78,11 +83,11 @@ def _column(table: pa.Table, name: str, rows: np.ndarray) -> np.ndarray:
     return np.asarray(table.column(name).take(pa.array(rows)).to_pylist(), dtype=np.float64)
 
 
-def _filter_rotations(axis_angle: np.ndarray, sos: np.ndarray) -> np.ndarray:
+def _filter_rotations(axis_angle: np.ndarray, sos: np.ndarray, pad: int) -> np.ndarray:
     """``[T, 3k]`` axis-angle → the same, their matrices filtered over T and projected onto SO(3)."""
     T = axis_angle.shape[0]
     R = axis_angle_to_rotmat(torch.as_tensor(axis_angle.reshape(T, -1, 3)))
-    filtered = sosfiltfilt(sos, R.numpy().reshape(T, -1), axis=0).reshape(R.shape)
+    filtered = sosfiltfilt(sos, R.numpy().reshape(T, -1), axis=0, padlen=pad).reshape(R.shape)
     R = project_to_rotmat(torch.as_tensor(np.ascontiguousarray(filtered)))
     return rotmat_to_axis_angle(R).numpy().reshape(T, -1)
 
@@ -99,15 +104,16 @@ def smooth_tracks(
         raise ConfigError(f"--cutoff-hz must be > 0, got {cutoff_hz}")
     if order < 1:
         raise ConfigError(f"--order must be >= 1, got {order}")
-    pad = 3 * (2 * order + 1)
+    pad = 3 * (2 * ((order + 1) // 2) + 1)
     columns = {name: table.column(name).to_pylist() for name in POINT_COLUMNS + ROTATION_COLUMNS}
     persons = np.asarray(table.column("person_id").to_pylist())
     stamps = np.asarray(table.column("timestamp_ns").to_pylist(), dtype=np.int64)
+    references = np.asarray(table.column("frame_of_reference").to_pylist())
     filtered, short = 0, 0
     for person in np.unique(persons):
         rows = np.nonzero(persons == person)[0]
         rows = rows[np.argsort(stamps[rows], kind="stable")]
-        for run in runs_without_gaps(stamps[rows]):
+        for run in runs_without_gaps(stamps[rows], references[rows]):
             idx = rows[run]
             if len(idx) <= pad:
                 short += 1
@@ -121,11 +127,12 @@ def smooth_tracks(
             sos = butter(order, cutoff_hz, fs=rate_hz, output="sos")
             for name in POINT_COLUMNS:
                 values = _column(table, name, idx)
-                out = sosfiltfilt(sos, values.reshape(len(idx), -1), axis=0).reshape(values.shape)
+                out = sosfiltfilt(sos, values.reshape(len(idx), -1), axis=0, padlen=pad)
+                out = out.reshape(values.shape)
                 for i, row in enumerate(idx):
                     columns[name][row] = out[i].tolist()
             for name in ROTATION_COLUMNS:
-                out = _filter_rotations(_column(table, name, idx), sos)
+                out = _filter_rotations(_column(table, name, idx), sos, pad)
                 for i, row in enumerate(idx):
                     columns[name][row] = out[i].tolist()
             filtered += 1
