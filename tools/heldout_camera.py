@@ -21,12 +21,19 @@ their DLT lands inside the head, where no body surface is; triangulation
 reproduces such biases in an unseen view, a body model cannot.
 
     python tools/heldout_camera.py ../shared/data/pose2sim_single_foxglove.mcap --out heldout/ [--steps N]
-        [--held cam03,cam04]
+        [--held cam03,cam04] [--smooth-hz 6]
+
+``--smooth-hz`` also scores each run's tracks after ``mvhmr-logs smooth`` (zero-lag Butterworth)
+at that cut-off, as ``smoothed_tracks_median_px``.
 
 Measured on that recording (all 100 frame sets, defaults, 2 CPU cores, 2026-12-17), median px,
-tracks / DLT of the other three, all 17 COCO joints: cam01 13.17 / 13.44, cam02 6.64 / 6.83,
-cam03 15.67 / 14.86, cam04 8.94 / 7.84 (mean gap +0.36 px); body joints only 13.09 / 12.70,
-6.13 / 6.38, 15.72 / 14.89, 7.25 / 7.16. A track row for every frame set. Landmark self-calibration
+tracks / DLT of the other three, all 17 COCO joints: cam01 13.37 / 13.44, cam02 6.76 / 6.83,
+cam03 15.62 / 14.86, cam04 8.81 / 7.84 (mean gap +0.40 px); body joints only 13.20 / 12.70,
+6.04 / 6.38, 15.22 / 14.89, 7.32 / 7.16. A track row for every frame set. With ``--smooth-hz 6``
+the smoothed tracks: 13.11, 6.58, 15.53, 8.80 (+0.26 px). With chunks of 16 frame sets (the
+earlier default; float rounding differs with the batch, and 200 Adam steps amplify it in a few
+frame sets) the same run gave 13.17, 6.64, 15.67, 8.94 (+0.36 px). Figures below this paragraph
+were measured with chunks of 16 and 32 sample frame sets. Landmark self-calibration
 of other point sets (``[tta] landmark_points``): face only 13.40, 6.85, 16.10, 9.56 (+0.74 px); all
 13.09, 6.56, 15.60, 8.91 (+0.30 px); with 64 sample frame sets instead of 32, 12.94, 6.82, 15.71,
 8.74 (+0.31 px). Without it: 13.84, 7.42, 15.74, 9.29 (+0.83 px); without the calibrated
@@ -79,6 +86,7 @@ from mvhmr_logs.body.keypoints import COCO17, get_layout
 from mvhmr_logs.detect import make_detector
 from mvhmr_logs.detect.selection import SubjectSelector
 from mvhmr_logs.export.options import ProcessOptions
+from mvhmr_logs.export.smoothing import smooth_tracks_file
 from mvhmr_logs.export.views import point_errors, project_into
 from mvhmr_logs.geometry.triangulation import triangulate_keypoints
 from mvhmr_logs.ingest import IngestOptions, open_recording
@@ -138,6 +146,12 @@ def main() -> None:
     parser.add_argument("--detector", default="blazepose")
     parser.add_argument("--batch-frames", type=int, default=32)
     parser.add_argument("--held", default=None, help="cameras to hold out in turn, a,b (default: every one)")
+    parser.add_argument(
+        "--smooth-hz",
+        type=float,
+        default=None,
+        help="also score the tracks after `mvhmr-logs smooth` at this cut-off",
+    )
     args = parser.parse_args()
 
     t0 = time.perf_counter()
@@ -191,6 +205,17 @@ def main() -> None:
             uv = dlt_into(held, cameras, views, det_idx)
             if uv is not None:
                 _collect(uv, observed, body_mask, dlt, dlt_body, per_joint_dlt)
+        if args.smooth_hz:
+            smoothed, _ = smooth_tracks_file(
+                out / "tracks.parquet", out / "tracks.smoothed.parquet", cutoff_hz=args.smooth_hz
+            )
+            smoothed_rows = {r["frame_index"]: r for r in pq.read_table(smoothed).to_pylist()}
+            ours_smoothed: list[float] = []
+            for frame, views in dets.items():
+                if views.get(held) is not None and frame in smoothed_rows:
+                    joints = np.asarray(smoothed_rows[frame]["joints3d"])[joint_idx]
+                    uv = project_into(cameras[held], joints, "world")
+                    _collect(uv, views[held][det_idx], body_mask, ours_smoothed, [], [])
         n_sets = sum(1 for v in dets.values() if any(c != held for c in v))
         table[held] = {
             "tracks_median_px": round(float(np.median(ours)), 2) if ours else None,
@@ -201,6 +226,8 @@ def main() -> None:
             "framesets": n_sets,
             "process_s": round(time.perf_counter() - t1, 1),
         }
+        if args.smooth_hz:
+            table[held]["smoothed_tracks_median_px"] = round(float(np.median(ours_smoothed)), 2)
         body_table[held] = {
             "tracks_median_px": round(float(np.median(ours_body)), 2) if ours_body else None,
             "dlt_median_px": round(float(np.median(dlt_body)), 2) if dlt_body else None,
