@@ -46,7 +46,7 @@ class _TimedWriter(RrdWriter):
 
     def end_chunk(self) -> None:
         if self.rebuild:
-            self._merged = None
+            self._merged_count = None
         self._chunk_merge_s = 0.0
         super().end_chunk()
         self.merge_s.append(self._chunk_merge_s)

@@ -174,9 +174,10 @@ class RrdWriter:
         index = {n: i for i, n in enumerate(self.joint_names)}
         self.edges = [(index[a], index[b]) for a, b in COCO_EDGES if a in index and b in index]
         self._rec: rr.RecordingStream | None = None
-        # chunk parts already in run.rrd; None until this writer has built run.rrd itself (a
-        # run.rrd left by an earlier process may lack parts, or hold a chunk it redid)
-        self._merged: set[str] | None = None
+        # chunk parts in run.rrd; None until this writer has built run.rrd itself (a run.rrd left
+        # by an earlier process may lack parts, or hold a chunk it redid)
+        self._merged_count: int | None = None
+        self._unmerged: list[Path] = []  # parts this writer finished since its last merge
         self._tf_logged = False
         self._faces_logged: set[int] = set()
 
@@ -303,35 +304,27 @@ class RrdWriter:
         assert self._rec is not None
         self._close(self._rec, self._part)
         self._rec = None
-        pending = self._pending()
-        if self._merged is None or len(pending) >= max(1, MERGE_FRACTION * len(self._merged)):
+        self._unmerged.append(self._part)
+        due = max(1.0, MERGE_FRACTION * (self._merged_count or 0))
+        if self._merged_count is None or len(self._unmerged) >= due:
             self.merge()
-
-    def _chunk_parts(self) -> list[Path]:
-        return sorted(self.parts_dir.glob("chunk-*.rrd"))
-
-    def _pending(self) -> list[Path]:
-        merged = self._merged or set()
-        return [p for p in self._chunk_parts() if p.name not in merged]
 
     def merge(self) -> None:
         """Bring run.rrd up to date with the parts: the new ones merged into it, or, the first time
         in this writer, all of them from scratch."""
-        header = self.parts_dir / "header.rrd"
-        if self._merged is None:
-            base, pending = None, ([header] if header.exists() else []) + self._chunk_parts()
-            self._merged = set()
+        if self._merged_count is None:
+            header = self.parts_dir / "header.rrd"
+            base = None
+            pending = ([header] if header.exists() else []) + sorted(self.parts_dir.glob("chunk-*.rrd"))
+            self._merged_count = 0
         else:
-            base, pending = self.path, self._pending()
-            if not pending:
-                return
-        if not pending and base is None:
-            return
+            base, pending = self.path, self._unmerged
         for start in range(0, len(pending), MERGE_BATCH):
             batch = pending[start : start + MERGE_BATCH]
             self._merge_files(([base] if base is not None else []) + batch)
             base = self.path
-            self._merged.update(p.name for p in batch if p.name.startswith("chunk-"))
+            self._merged_count += sum(p.name.startswith("chunk-") for p in batch)
+        self._unmerged = []
 
     def _merge_files(self, files: Sequence[Path]) -> None:
         tmp = self.path.with_name("run.rrd.tmp")
