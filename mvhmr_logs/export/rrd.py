@@ -112,10 +112,15 @@ class FrameVisual:
     bodies: Sequence[BodyVisual] = ()
 
 
+def thumb_scale(width: int, height: int) -> float:
+    """Pixel scale of ``--rrd-images thumb`` for an image of that size: longest side ``THUMB_MAX_SIDE``."""
+    return min(1.0, THUMB_MAX_SIDE / max(width, height))
+
+
 def thumbnail(image: np.ndarray) -> np.ndarray:
-    """``image`` (H, W, 3) as ``--rrd-images thumb`` logs it: longest side ``THUMB_MAX_SIDE`` px
-    (``cv2.INTER_AREA``), or as is when it is no larger (so a thumbnail maps to itself)."""
-    scale = THUMB_MAX_SIDE / max(image.shape[:2])
+    """``image`` (H, W, 3) as ``--rrd-images thumb`` logs it (``thumb_scale``, ``cv2.INTER_AREA``), or
+    as is when it is no larger (so a thumbnail maps to itself)."""
+    scale = thumb_scale(image.shape[1], image.shape[0])
     if scale >= 1.0:
         return image
     size = (round(image.shape[1] * scale), round(image.shape[0] * scale))
@@ -190,7 +195,7 @@ class RrdWriter:
             return (
                 f"/{cam}/thumb",
                 f"{fid}_thumb_plane",
-                min(1.0, THUMB_MAX_SIDE / max(camera.width, camera.height)),
+                thumb_scale(camera.width, camera.height),
             )
         return f"/{cam}/image", f"{fid}_image_plane", 1.0
 
