@@ -78,11 +78,6 @@ def runs_without_gaps(timestamps_ns: np.ndarray, references: np.ndarray | None =
     return np.split(np.arange(len(timestamps_ns)), np.nonzero(cut)[0] + 1)
 
 
-def _column(table: pa.Table, name: str, rows: np.ndarray) -> np.ndarray:
-    """``[len(rows), ...]`` float64 values of a (nested) list column for the given rows."""
-    return np.asarray(table.column(name).take(pa.array(rows)).to_pylist(), dtype=np.float64)
-
-
 def _filter_rotations(axis_angle: np.ndarray, sos: np.ndarray, pad: int) -> np.ndarray:
     """``[T, 3k]`` axis-angle → the same, their matrices filtered over T and projected onto SO(3)."""
     T = axis_angle.shape[0]
@@ -105,6 +100,7 @@ def smooth_tracks(
     if order < 1:
         raise ConfigError(f"--order must be >= 1, got {order}")
     pad = 3 * (2 * ((order + 1) // 2) + 1)
+    # read once; runs are disjoint, so a run's rows still hold their unfiltered values when it comes
     columns = {name: table.column(name).to_pylist() for name in POINT_COLUMNS + ROTATION_COLUMNS}
     persons = np.asarray(table.column("person_id").to_pylist())
     stamps = np.asarray(table.column("timestamp_ns").to_pylist(), dtype=np.int64)
@@ -126,13 +122,14 @@ def smooth_tracks(
                 )
             sos = butter(order, cutoff_hz, fs=rate_hz, output="sos")
             for name in POINT_COLUMNS:
-                values = _column(table, name, idx)
+                values = np.asarray([columns[name][r] for r in idx], dtype=np.float64)
                 out = sosfiltfilt(sos, values.reshape(len(idx), -1), axis=0, padlen=pad)
                 out = out.reshape(values.shape)
                 for i, row in enumerate(idx):
                     columns[name][row] = out[i].tolist()
             for name in ROTATION_COLUMNS:
-                out = _filter_rotations(_column(table, name, idx), sos, pad)
+                values = np.asarray([columns[name][r] for r in idx], dtype=np.float64)
+                out = _filter_rotations(values, sos, pad)
                 for i, row in enumerate(idx):
                     columns[name][row] = out[i].tolist()
             filtered += 1
