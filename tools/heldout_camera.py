@@ -198,10 +198,14 @@ def main() -> None:
             if observed is None:
                 continue
             observed = observed[det_idx]
-            if frame in rows:
-                joints = np.asarray(rows[frame]["joints3d"])[joint_idx]
-                uv = project_into(cameras[held], joints, "world")
-                _collect(uv, observed, body_mask, ours, ours_body, per_joint_ours)
+            _collect(
+                _tracks_into(held, cameras, rows, frame, joint_idx),
+                observed,
+                body_mask,
+                ours,
+                ours_body,
+                per_joint_ours,
+            )
             uv = dlt_into(held, cameras, views, det_idx)
             if uv is not None:
                 _collect(uv, observed, body_mask, dlt, dlt_body, per_joint_dlt)
@@ -212,9 +216,8 @@ def main() -> None:
             smoothed_rows = {r["frame_index"]: r for r in pq.read_table(smoothed).to_pylist()}
             ours_smoothed: list[float] = []
             for frame, views in dets.items():
-                if views.get(held) is not None and frame in smoothed_rows:
-                    joints = np.asarray(smoothed_rows[frame]["joints3d"])[joint_idx]
-                    uv = project_into(cameras[held], joints, "world")
+                if views.get(held) is not None:
+                    uv = _tracks_into(held, cameras, smoothed_rows, frame, joint_idx)
                     _collect(uv, views[held][det_idx], body_mask, ours_smoothed, [], [])
         n_sets = sum(1 for v in dets.values() if any(c != held for c in v))
         table[held] = {
@@ -259,6 +262,15 @@ def main() -> None:
     for name, r in joints.items():
         print(f"| {name} | {r['tracks_median_px']} | {r['dlt_median_px']} |")
     print(json.dumps(summary))
+
+
+def _tracks_into(
+    held: str, cameras: dict, rows: dict[int, dict], frame: int, joint_idx: list[int]
+) -> np.ndarray | None:
+    """The track row of ``frame``'s world COCO joints projected into ``held`` (None: no row)."""
+    if frame not in rows:
+        return None
+    return project_into(cameras[held], np.asarray(rows[frame]["joints3d"])[joint_idx], "world")
 
 
 def _collect(
