@@ -98,6 +98,10 @@ def process_cmd(
     rrd_images: str = typer.Option(None, "--rrd-images", help="none | thumb (default) | full."),
     overwrite: bool = typer.Option(None, "--overwrite", help="Start again instead of resuming."),
     quiet: bool = typer.Option(None, "--quiet", help="No progress output."),
+    workers: int = typer.Option(None, "--workers", help="Worker processes sharing the chunks (default 1)."),
+    executor: str = typer.Option(None, "--executor", help="processes (default: this machine) | ray."),
+    ray_address: str = typer.Option(None, "--ray-address", help="Ray cluster to join (default: start one)."),
+    worker_threads: int = typer.Option(None, "--worker-threads", help="Torch threads per worker."),
 ) -> None:
     """Recording → tracks.parquet (body tracks), traces.parquet, run.rrd (Rerun) and run.json."""
     from mvhmr_logs.export.options import load_options
@@ -107,7 +111,9 @@ def process_cmd(
              "min_views": min_views, "steps": steps, "backbone": backbone, "checkpoint": checkpoint,
              "detector": detector, "detector_weights": detector_weights, "models_dir": models_dir,
              "max_people": max_people, "body_model": body_model, "smpl_model": smpl_model, "device": device,
-             "batch_frames": batch_frames, "rrd_images": rrd_images, "overwrite": overwrite, "quiet": quiet}
+             "batch_frames": batch_frames, "rrd_images": rrd_images, "overwrite": overwrite, "quiet": quiet,
+             "workers": workers, "executor": executor, "ray_address": ray_address,
+             "worker_threads": worker_threads}
     options = load_options(recording, flags, config)
     progress = RichProgress(quiet=options.quiet)
     result = process(options, progress=progress)

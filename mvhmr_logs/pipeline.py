@@ -27,7 +27,7 @@ from mvhmr_logs.body.base import BodyModel
 from mvhmr_logs.config import TTAConfig, tta_defaults
 from mvhmr_logs.detect.base import Detector
 from mvhmr_logs.errors import ConfigError, InputError
-from mvhmr_logs.export.chunked import ChunkRecord
+from mvhmr_logs.export.chunked import ChunkRecord, plan_chunks
 from mvhmr_logs.export.options import ProcessOptions
 from mvhmr_logs.export.parquet import TraceRows, TracksWriter, finite_rows, tracks_metadata
 from mvhmr_logs.export.rrd import APPLICATION_ID, BodyVisual, FrameVisual, RrdWriter, frame_name, thumbnail
@@ -378,21 +378,26 @@ def _recording_id(path: Path) -> str:
     return f"mvhmr-{path.stem}-{digest}"
 
 
-def _chunks(
-    framesets: Iterator[FrameSet], size: int, after_frame: int | None, stats: RunStats, timer: _Timer
+def _planned_chunks(
+    framesets: Iterator[FrameSet], plan: Sequence[tuple[int, int]], stats: RunStats, timer: _Timer
 ) -> Iterator[list[FrameSet]]:
+    """The frame sets of each planned ``(first_frame, last_frame)`` chunk, in order; frame sets outside
+    the plan are passed over unread (their images stay undecoded). A recording that ends early
+    gives a last, shorter chunk of what was read."""
+    ranges = iter(plan)
+    current = next(ranges, None)
     chunk: list[FrameSet] = []
-    while True:
+    while current is not None:
         with timer("ingest"):
             fs = next(framesets, None)
         if fs is None:
             break
-        if after_frame is not None and fs.frame_index <= after_frame:
+        if fs.frame_index < current[0]:
             continue
         chunk.append(fs)
-        if len(chunk) == size:
+        if fs.frame_index >= current[1]:
             yield chunk
-            chunk = []
+            chunk, current = [], next(ranges, None)
     if chunk:
         yield chunk
 
@@ -420,41 +425,27 @@ def _build_stages(
     return Pipeline(options, cameras, mode, device, body, detector, backbone, tta)
 
 
-def process(options: ProcessOptions, progress: Any = None) -> ProcessResult:
-    """Run the whole pipeline on ``options.input`` into ``options.output_dir``.
+@dataclass
+class _Run:
+    """What one process opens for a run: the recording, the stages, the writers. The run's owner
+    merges the outputs; a distributed worker (``owner`` False) only writes its chunks' parts."""
 
-    ``progress``: an object with ``start(total)``, ``advance(n, info)``, ``message(text)``,
-    ``stop()`` (the CLI's rich bar), or None.
-    """
-    t0 = time.perf_counter()
-    out = options.output_dir
-    config = options.config()
-    if not Path(options.input).is_file():
-        raise InputError(f"{options.input}: no such recording")
-    run_json = out / "run.json"
-    say = progress.message if progress is not None else (lambda text: None)
-    tracks_parts = out / "tracks.parts"
-    if options.overwrite:
-        for name in ("tracks", "traces"):
-            (out / f"{name}.parquet").unlink(missing_ok=True)
-        for name in ("tracks.parts", "traces.parts", "run.parts"):
-            import shutil
+    options: ProcessOptions
+    ingest: IngestOptions
+    rec: Any
+    mode: str
+    device: str
+    cameras: dict[str, CameraModel]
+    stages: Pipeline
+    tracks: TracksWriter
+    rrd: RrdWriter
 
-            shutil.rmtree(out / name, ignore_errors=True)
-        (out / "run.rrd").unlink(missing_ok=True)
-        (out / LANDMARKS_FILE).unlink(missing_ok=True)
-        run_json.unlink(missing_ok=True)
-    elif run_json.exists() and not tracks_parts.exists():
-        previous = json.loads(run_json.read_text())
-        if previous.get("status") == "complete":
-            if previous.get("config") != config:
-                raise ConfigError(
-                    f"{out} holds a finished run with a different configuration; "
-                    "pass --overwrite to start again (or -o another folder)"
-                )
-            say(f"{out}: already complete ({previous['rows']} rows); --overwrite to run again")
-            return ProcessResult(out, previous, None)
+    @property
+    def out(self) -> Path:
+        return self.options.output_dir
 
+
+def _open_run(options: ProcessOptions, owner: bool) -> _Run:
     ingest = IngestOptions(
         cameras=list(options.cameras) if options.cameras else None,
         start_s=options.start_s,
@@ -473,7 +464,6 @@ def process(options: ProcessOptions, progress: Any = None) -> ProcessResult:
             n: dataclasses.replace(c, R_world_to_cam=None, t_world_to_cam=None) for n, c in cameras.items()
         }
     stages = _build_stages(options, cameras, device, mode)
-
     body = stages.body_model
     source = {
         "path": str(Path(options.input).resolve()),
@@ -481,25 +471,119 @@ def process(options: ProcessOptions, progress: Any = None) -> ProcessResult:
         "cameras": sorted(rec.cameras),
     }
     metadata = tracks_metadata(
-        config=config,
+        config=options.config(),
         source=source,
         joint_names=_joint_names(body),
         body_pose_joint_names=body.body_pose_joint_names,
         shape_names=body.shape_names,
     )
-    tracks = TracksWriter(out, metadata)
+    tracks = TracksWriter(options.output_dir, metadata, consolidate=owner)
     tracks.check_resumable()
     reference = "world" if mode == "calibrated" else frame_name(cameras[sorted(cameras)[0]])
     rrd = RrdWriter(
-        out,
+        options.output_dir,
         cameras=cameras,
         joint_names=_joint_names(body),
         faces=body.faces.cpu().numpy(),
         images=options.rrd_images,
         recording_id=_recording_id(options.input),
         reference_frame=reference,
+        merge=owner,
     )
+    return _Run(options, ingest, rec, mode, device, cameras, stages, tracks, rrd)
 
+
+def _run_chunk(run: _Run, chunk: Sequence[FrameSet], index: int, ingest_s: float) -> RunStats:
+    """Fit one chunk and write its parts (run.rrd's first, the tracks part, the resume record,
+    last); returns the chunk's counters. ``ingest_s``: the time spent reading it."""
+    stats = RunStats()
+    ctimer = _Timer(stats)
+    t_chunk = time.perf_counter()
+    stats.framesets_read = len(chunk)
+    stats.timings_s["ingest"] = ingest_s
+    stats.timings_s["total"] += ingest_s
+    rows, traces, visuals, result = run.stages.process_chunk(
+        chunk, stats, ctimer, want_images=run.options.rrd_images != "none"
+    )
+    if result is not None:
+        run.tracks.set_joint_names(result.joint_names)
+    fused_rows = len(rows)
+    with ctimer("export"):
+        rows, traces = finite_rows(rows, traces, run.tracks.nan_report)
+        finite = {r.frame_index for r in rows}
+        run.rrd.begin_chunk(chunk[0].frame_index)
+        for visual in visuals:
+            if visual.bodies and visual.frame_index not in finite:
+                visual.bodies, visual.fitted = (), {}
+            run.rrd.log_frame(visual)
+        stamps = {v.frame_index: v.timestamp_ns for v in visuals}
+        for tr in traces:
+            run.rrd.log_losses(tr.frame_index, stamps[tr.frame_index], tr.person_id, tr.losses)
+        run.rrd.end_chunk()
+    dropped = fused_rows - len(rows)
+    if dropped:
+        stats.skip("non-finite result (dropped)", dropped)
+    stats.rows = stats.framesets_used = len(rows)
+    stats.timings_s["total"] += time.perf_counter() - t_chunk
+    run.tracks.write_chunk(
+        ChunkRecord(index, chunk[0].frame_index, chunk[-1].frame_index, stats.to_json()), rows, traces
+    )
+    return stats
+
+
+def process_chunks(options: ProcessOptions, plan: Sequence[tuple[int, int]]) -> list[tuple[int, int, str]]:
+    """A distributed worker's share of a run: the planned ``(first_frame, last_frame)`` chunks of
+    ``options``' run, written as parts into its output folder with the landmark calibration the run's
+    owner saved there (``process`` made both). Returns the rows dropped as non-finite."""
+    run = _open_run(options, owner=False)
+    _landmarks(run.stages, options, run.ingest, None, run.out / LANDMARKS_FILE, True, lambda text: None)
+    reading = RunStats()
+    timer = _Timer(reading)
+    for n, chunk in enumerate(_planned_chunks(run.rec.iter_framesets(), plan, reading, timer)):
+        _run_chunk(run, chunk, n, reading.timings_s.pop("ingest", 0.0))
+    return list(run.tracks.nan_report.dropped)
+
+
+def _clear_outputs(out: Path) -> None:
+    import shutil
+
+    for name in ("tracks", "traces"):
+        (out / f"{name}.parquet").unlink(missing_ok=True)
+    for name in ("tracks.parts", "traces.parts", "run.parts"):
+        shutil.rmtree(out / name, ignore_errors=True)
+    for name in ("run.rrd", LANDMARKS_FILE, "run.json"):
+        (out / name).unlink(missing_ok=True)
+
+
+def process(options: ProcessOptions, progress: Any = None) -> ProcessResult:
+    """Run the whole pipeline on ``options.input`` into ``options.output_dir``.
+
+    ``progress``: an object with ``start(total)``, ``advance(n, info)``, ``message(text)``,
+    ``stop()`` (the CLI's rich bar), or None. With ``options.workers`` > 1 the chunks are shared
+    among that many worker processes (``distributed/``); this process plans, calibrates, merges.
+    """
+    t0 = time.perf_counter()
+    out = options.output_dir
+    config = options.config()
+    if not Path(options.input).is_file():
+        raise InputError(f"{options.input}: no such recording")
+    run_json = out / "run.json"
+    say = progress.message if progress is not None else (lambda text: None)
+    if options.overwrite:
+        _clear_outputs(out)
+    elif run_json.exists() and not (out / "tracks.parts").exists():
+        previous = json.loads(run_json.read_text())
+        if previous.get("status") == "complete":
+            if previous.get("config") != config:
+                raise ConfigError(
+                    f"{out} holds a finished run with a different configuration; "
+                    "pass --overwrite to start again (or -o another folder)"
+                )
+            say(f"{out}: already complete ({previous['rows']} rows); --overwrite to run again")
+            return ProcessResult(out, previous, None)
+
+    run = _open_run(options, owner=True)
+    tracks, rec = run.tracks, run.rec
     totals = RunStats()
     finished = tracks.finished_chunks()
     resumed_after = None
@@ -507,71 +591,49 @@ def process(options: ProcessOptions, progress: Any = None) -> ProcessResult:
         resumed_after = max(c.last_frame for c in finished)
         for c in finished:
             totals.merge(RunStats.from_json(c.info))
-        say(f"resuming after chunk {len(finished)} (frame sets up to index {resumed_after} already done)")
-    rrd.write_header()
+        say(f"resuming: {len(finished)} chunk(s) already done (frame sets up to index {resumed_after})")
+    run.rrd.write_header()
     summary = rec.summary()
     total = summary.get("sync", {}).get("frame_sets")
     if progress is not None:
         progress.start(total if isinstance(total, int) else None, done=totals.framesets_read)
 
-    chunk_index = len(finished)
-    this_run = RunStats()
-    timer = _Timer(this_run)
-    landmarks = _landmarks(stages, options, ingest, total, out / LANDMARKS_FILE, bool(finished), say)
-    for chunk in _chunks(rec.iter_framesets(), options.batch_frames, resumed_after, this_run, timer):
-        stats = RunStats()
-        ctimer = _Timer(stats)
-        t_chunk = time.perf_counter()
-        stats.framesets_read = len(chunk)
-        stats.timings_s["ingest"] = this_run.timings_s.pop("ingest", 0.0)
-        stats.timings_s["total"] += stats.timings_s["ingest"]
-        rows, traces, visuals, result = stages.process_chunk(
-            chunk, stats, ctimer, want_images=options.rrd_images != "none"
+    landmarks = _landmarks(run.stages, options, run.ingest, total, out / LANDMARKS_FILE, bool(finished), say)
+    plan = plan_chunks(rec.frame_indices(), options.batch_frames, finished)
+
+    def status(state: str, stats: RunStats) -> dict[str, Any]:
+        extra = _extra(run.mode, run.device, rec, summary, tracks, resumed_after, landmarks)
+        extra["workers"] = options.workers
+        return write_run_json(
+            run_json, config=config, input_path=options.input, stats=stats, status=state, extra=extra
         )
-        if result is not None:
-            tracks.set_joint_names(result.joint_names)
-        fused_rows = len(rows)
-        with ctimer("export"):
-            rows, traces = finite_rows(rows, traces, tracks.nan_report)
-            finite = {r.frame_index for r in rows}
-            rrd.begin_chunk(chunk_index)
-            for visual in visuals:
-                if visual.bodies and visual.frame_index not in finite:
-                    visual.bodies, visual.fitted = (), {}
-                rrd.log_frame(visual)
-            stamps = {v.frame_index: v.timestamp_ns for v in visuals}
-            for tr in traces:
-                rrd.log_losses(tr.frame_index, stamps[tr.frame_index], tr.person_id, tr.losses)
-            rrd.end_chunk()
-        dropped = fused_rows - len(rows)
-        if dropped:
-            stats.skip("non-finite result (dropped)", dropped)
-        stats.rows = stats.framesets_used = len(rows)
-        stats.timings_s["total"] += time.perf_counter() - t_chunk
-        # the tracks part is the resume record: written last, with the chunk's counters
-        tracks.write_chunk(
-            ChunkRecord(chunk_index, chunk[0].frame_index, chunk[-1].frame_index, stats.to_json()),
-            rows,
-            traces,
-        )
-        totals.merge(stats)
-        chunk_index += 1
-        if progress is not None:
-            progress.advance(len(chunk), f"{totals.rows} rows")
-        write_run_json(
-            run_json,
-            config=config,
-            input_path=options.input,
-            stats=totals,
-            status="running",
-            extra=_extra(mode, device, rec, summary, tracks, resumed_after, landmarks),
-        )
-        if options.fail_after_chunks is not None and chunk_index >= options.fail_after_chunks:
-            raise SimulatedCrash(f"simulated crash after {chunk_index} chunk(s)")
-    if chunk_index == 0:  # nothing at all: still leave a valid, empty tracks.parquet
+
+    if options.workers > 1 and len(plan) > 1:
+        from mvhmr_logs.distributed import run_distributed
+
+        try:
+            dropped = run_distributed(options, plan, process_chunks, progress)
+        finally:  # what the workers finished is kept, and a rerun goes on from there
+            tracks.consolidate()
+        tracks.nan_report.dropped += dropped
+        totals = RunStats()
+        for c in tracks.finished_chunks():
+            totals.merge(RunStats.from_json(c.info))
+    else:
+        this_run = RunStats()
+        timer = _Timer(this_run)
+        for n, chunk in enumerate(_planned_chunks(rec.iter_framesets(), plan, this_run, timer)):
+            stats = _run_chunk(run, chunk, len(finished) + n, this_run.timings_s.pop("ingest", 0.0))
+            totals.merge(stats)
+            if progress is not None:
+                progress.advance(len(chunk), f"{totals.rows} rows")
+            status("running", totals)
+            if options.fail_after_chunks is not None and n + 1 >= options.fail_after_chunks:
+                raise SimulatedCrash(f"simulated crash after {n + 1} chunk(s)")
+    if not tracks.finished_chunks():  # nothing at all: still leave a valid, empty tracks.parquet
         tracks.write_chunk(ChunkRecord(0, -1, -1, RunStats().to_json()), [], [])
-    tracks.finish()
-    rrd.finish(keep_parts=options.keep_parts)
+    tracks.finish(keep_parts=options.keep_parts)
+    run.rrd.finish(keep_parts=options.keep_parts)
     if progress is not None:
         progress.stop()
     for warning in rec.warnings:  # e.g. a truncated recording: where reading stopped
@@ -579,15 +641,7 @@ def process(options: ProcessOptions, progress: Any = None) -> ProcessResult:
     if len(tracks.nan_report):
         say(f"warning: {tracks.nan_report.summary()}")
     totals.timings_s["wall_this_run"] = time.perf_counter() - t0
-    run = write_run_json(
-        run_json,
-        config=config,
-        input_path=options.input,
-        stats=totals,
-        status="complete",
-        extra=_extra(mode, device, rec, summary, tracks, resumed_after, landmarks),
-    )
-    return ProcessResult(out, run, resumed_after)
+    return ProcessResult(out, status("complete", totals), resumed_after)
 
 
 def _landmarks(

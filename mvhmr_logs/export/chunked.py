@@ -4,13 +4,18 @@ Why parts + atomic consolidation rather than one growing file: a Parquet file is
 only readable once its footer is written, so appending row groups to an open
 ``ParquetWriter`` leaves an unreadable file when the process dies. Instead every
 finished chunk becomes its own small, complete part file
-(``<name>.parts/chunk-000012.parquet``, written to a temporary name and
-``os.replace``-d, so a part is either whole or absent), and the user-facing file
-is rebuilt from the parts into a temporary file and renamed over the old one.
+(``<name>.parts/chunk-000000064.parquet``, named by the chunk's first frame index,
+written to a temporary name and ``os.replace``-d, so a part is either whole or
+absent), and the user-facing file is rebuilt from the parts into a temporary
+file and renamed over the old one.
 At any instant ``<name>.parquet`` is therefore a valid file of finished chunks,
 and the parts (each carrying its chunk's frame range in its metadata) are the
 resume record. Consolidation streams one part at a time (memory bounded) and is
 throttled so it never costs more than a fraction of the processing time.
+
+A chunk is known by its frame range, so the parts of several processes (distributed
+runs write into one folder, each its own chunks) and of runs with different chunk
+sizes sit side by side; ``plan_chunks`` cuts what is left of a run into chunks.
 """
 
 from __future__ import annotations
@@ -19,14 +24,17 @@ import json
 import os
 import shutil
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
 CHUNK_KEY = b"mvhmr_chunk"
+PART_DIGITS = 9  # part names sort in frame order up to a billion frame sets
 
 
 @dataclass(frozen=True)
@@ -39,17 +47,54 @@ class ChunkRecord:
     info: dict[str, Any]
 
 
+def plan_chunks(
+    frame_indices: Sequence[int], size: int, finished: Sequence[ChunkRecord] = ()
+) -> list[tuple[int, int]]:
+    """Cut the frame sets not yet done into chunks: ``(first_frame, last_frame)`` inclusive, in order.
+
+    ``frame_indices``: the run's frame sets in reading order. A frame set inside a ``finished``
+    chunk's range is done; a chunk holds at most ``size`` consecutive frame sets that are not, and
+    never reaches across a done one, so no two chunks' ranges overlap whatever their sizes.
+    """
+    frames = np.asarray(frame_indices, dtype=np.int64)
+    done = np.zeros(frames.shape, dtype=bool)
+    for record in finished:
+        done |= (frames >= record.first_frame) & (frames <= record.last_frame)
+    plan: list[tuple[int, int]] = []
+    # runs of consecutive frame sets not done, each cut into pieces of ``size``
+    edges = np.flatnonzero(np.diff(np.concatenate([[1], done.view(np.int8), [1]])))
+    for start, stop in zip(edges[::2], edges[1::2], strict=True):
+        for lo in range(int(start), int(stop), size):
+            hi = min(lo + size, int(stop)) - 1
+            plan.append((int(frames[lo]), int(frames[hi])))
+    return plan
+
+
+def part_name(first_frame: int, suffix: str) -> str:
+    """The part file of the chunk starting at ``first_frame`` (``suffix`` with its dot)."""
+    return f"chunk-{max(first_frame, 0):0{PART_DIGITS}d}{suffix}"
+
+
 class ChunkedParquetFile:
     """``path`` (the consolidated file) plus ``path.parts/`` (one complete Parquet file per chunk).
 
     ``metadata`` (str → JSON str) goes into every part and the consolidated file.
+    ``consolidate``: False where other processes write parts into the same folder (distributed
+    runs); then only ``finish`` builds ``path``, in the process that owns the run.
     """
 
-    def __init__(self, path: Path, metadata: dict[str, str], max_consolidate_fraction: float = 0.1) -> None:
+    def __init__(
+        self,
+        path: Path,
+        metadata: dict[str, str],
+        max_consolidate_fraction: float = 0.1,
+        consolidate: bool = True,
+    ) -> None:
         self.path = Path(path)
         self.parts_dir = self.path.with_name(self.path.stem + ".parts")
         self.metadata = dict(metadata)
         self.max_consolidate_fraction = max_consolidate_fraction
+        self.consolidate_while_writing = consolidate
         self._last_consolidate_s = 0.0
         self._since_consolidate_s = 0.0
         self._last_write_t = time.perf_counter()
@@ -95,14 +140,15 @@ class ChunkedParquetFile:
         meta = {k.encode(): v.encode() for k, v in self.metadata.items()}
         meta[CHUNK_KEY] = json.dumps(chunk_meta).encode()
         table = table.replace_schema_metadata(meta)
-        part = self.parts_dir / f"chunk-{record.index:06d}.parquet"
+        part = self.parts_dir / part_name(record.first_frame, ".parquet")
         tmp = part.with_suffix(".parquet.tmp")
         pq.write_table(table, tmp)
         os.replace(tmp, part)
         now = time.perf_counter()
         self._since_consolidate_s += now - self._last_write_t
         self._last_write_t = now
-        if self._last_consolidate_s <= self.max_consolidate_fraction * self._since_consolidate_s:
+        due = self._last_consolidate_s <= self.max_consolidate_fraction * self._since_consolidate_s
+        if self.consolidate_while_writing and due:
             self.consolidate()
         return part
 

@@ -18,6 +18,7 @@ from mvhmr_logs.errors import ConfigError
 
 MODES = ("auto", "calibrated", "calibration-free")
 RRD_IMAGES = ("none", "thumb", "full")
+EXECUTORS = ("processes", "ray")
 
 # Settings that do not change the result (so a resume may differ in them).
 _NOT_RESULT = {
@@ -31,6 +32,10 @@ _NOT_RESULT = {
     "config_file",
     "keep_parts",
     "fail_after_chunks",
+    "workers",
+    "executor",
+    "ray_address",
+    "worker_threads",
 }
 
 
@@ -61,6 +66,10 @@ class ProcessOptions:
     overwrite: bool = False
     quiet: bool = False
     keep_parts: bool = False
+    workers: int = 1  # > 1: chunks shared among worker processes (distributed/)
+    executor: str = "processes"  # what runs the workers: local processes, or a Ray cluster
+    ray_address: str | None = None  # None: start Ray here (or join RAY_ADDRESS)
+    worker_threads: int | None = None  # torch threads per worker (default: this machine's cores / workers)
     config_file: Path | None = None
     tta: Mapping[str, Any] = field(default_factory=dict)  # TOML [tta]: TTAConfig overrides (config.py)
     fail_after_chunks: int | None = field(default=None, repr=False)  # tests: simulate a crash
@@ -70,7 +79,11 @@ class ProcessOptions:
             raise ConfigError(f"--mode must be one of {', '.join(MODES)}, not {self.mode!r}")
         if self.rrd_images not in RRD_IMAGES:
             raise ConfigError(f"--rrd-images must be one of {', '.join(RRD_IMAGES)}, not {self.rrd_images!r}")
-        for name in ("every", "min_views", "batch_frames", "max_people"):
+        if self.executor not in EXECUTORS:
+            raise ConfigError(f"--executor must be one of {', '.join(EXECUTORS)}, not {self.executor!r}")
+        if self.worker_threads is not None and self.worker_threads < 1:
+            raise ConfigError(f"--worker-threads must be at least 1, got {self.worker_threads}")
+        for name in ("every", "min_views", "batch_frames", "max_people", "workers"):
             if int(getattr(self, name)) < 1:
                 raise ConfigError(f"--{name.replace('_', '-')} must be at least 1, got {getattr(self, name)}")
         if self.steps is not None and self.steps < 0:

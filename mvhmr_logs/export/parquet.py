@@ -172,11 +172,13 @@ class TracksWriter:
     a resume must use the same ``metadata["config"]`` (else ``ConfigError``).
     """
 
-    def __init__(self, out_dir: Path, metadata: dict[str, str]) -> None:
+    def __init__(self, out_dir: Path, metadata: dict[str, str], consolidate: bool = True) -> None:
         self.out_dir = Path(out_dir)
         self.out_dir.mkdir(parents=True, exist_ok=True)
-        self.tracks = ChunkedParquetFile(self.out_dir / "tracks.parquet", metadata)
-        self.traces = ChunkedParquetFile(self.out_dir / "traces.parquet", {"config": metadata["config"]})
+        self.tracks = ChunkedParquetFile(self.out_dir / "tracks.parquet", metadata, consolidate=consolidate)
+        self.traces = ChunkedParquetFile(
+            self.out_dir / "traces.parquet", {"config": metadata["config"]}, consolidate=consolidate
+        )
         self.nan_report = NanReport()
         self._loss_terms: tuple[str, ...] | None = None
 
@@ -217,6 +219,11 @@ class TracksWriter:
         self.tracks.write_chunk(record, table)
         return table.num_rows
 
-    def finish(self) -> None:
-        self.traces.finish()
-        self.tracks.finish()
+    def consolidate(self) -> None:
+        """Rebuild both files from the parts now (the parts stay: they are the resume record)."""
+        self.traces.consolidate()
+        self.tracks.consolidate()
+
+    def finish(self, keep_parts: bool = False) -> None:
+        self.traces.finish(keep_parts)
+        self.tracks.finish(keep_parts)

@@ -49,6 +49,7 @@ import rerun.blueprint as rrb
 from scipy.spatial.transform import Rotation
 
 from mvhmr_logs.errors import MvhmrError
+from mvhmr_logs.export.chunked import part_name
 from mvhmr_logs.types import CameraModel
 
 APPLICATION_ID = "mvhmr-logs"
@@ -149,7 +150,9 @@ class RrdWriter:
     """Writes ``out_dir/run.rrd`` from per-chunk parts.
 
     ``cameras`` are the cameras of the run; ``joint_names`` name ``joints3d``;
-    ``faces`` (F, 3) the body mesh triangles (None: no mesh).
+    ``faces`` (F, 3) the body mesh triangles (None: no mesh). ``merge``: False where other
+    processes write parts into the same folder (distributed runs): then the parts are only merged
+    by ``finish``, in the process that owns the run.
     """
 
     def __init__(
@@ -163,6 +166,7 @@ class RrdWriter:
         recording_id: str,
         reference_frame: str = "world",
         loss_terms: Sequence[str] = (),
+        merge: bool = True,
     ) -> None:
         if images not in IMAGE_MODES:
             raise MvhmrError(f"--rrd-images must be one of {', '.join(IMAGE_MODES)}, not {images!r}")
@@ -176,6 +180,7 @@ class RrdWriter:
         self.recording_id = recording_id
         self.reference_frame = reference_frame
         self.loss_terms = tuple(loss_terms)
+        self.merge_while_writing = merge
         index = {n: i for i, n in enumerate(self.joint_names)}
         self.edges = [(index[a], index[b]) for a, b in COCO_EDGES if a in index and b in index]
         self._rec: rr.RecordingStream | None = None
@@ -299,8 +304,9 @@ class RrdWriter:
                 rec.log(root, rr.CoordinateFrame(plane), static=True)
         self._close(rec, part)
 
-    def begin_chunk(self, index: int) -> None:
-        self._part = self.parts_dir / f"chunk-{index:06d}.rrd"
+    def begin_chunk(self, first_frame: int) -> None:
+        """Start the part of the chunk whose first frame set is ``first_frame``."""
+        self._part = self.parts_dir / part_name(first_frame, ".rrd")
         self._rec = self._open(self._part)
         self._faces_logged = set()
 
@@ -311,7 +317,7 @@ class RrdWriter:
         self._rec = None
         self._unmerged.append(self._part)
         due = max(1.0, MERGE_FRACTION * (self._merged_count or 0))
-        if self._merged_count is None or len(self._unmerged) >= due:
+        if self.merge_while_writing and (self._merged_count is None or len(self._unmerged) >= due):
             self.merge()
 
     def merge(self) -> None:

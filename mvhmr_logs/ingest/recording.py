@@ -247,6 +247,10 @@ class Recording:
 
         return LazyImage(decoder=decode, encoding=stream.encoding, width=camera.width, height=camera.height)
 
+    def frame_indices(self) -> np.ndarray:
+        """The ``frame_index`` of every frame set ``iter_framesets`` will yield, in order (no images read)."""
+        return self._scan_stamps().frame_index.copy()
+
     def iter_framesets(self) -> Iterator[FrameSet]:
         """Synchronised frame sets in time order; images decode only when asked.
 

@@ -1,0 +1,167 @@
+"""Share one run's chunks among worker processes: local processes, or the tasks of a Ray cluster.
+
+The run's owner (``pipeline.process``) plans the chunks, fits the landmark calibration once and
+saves it, then gives each worker a contiguous share of the plan (``split_plan``). A worker opens
+the recording and builds the stages itself, and writes every chunk it finishes as parts into the
+run's output folder (``pipeline.process_chunks``); the owner follows the parts as they appear (the
+progress bar) and merges them at the end. The worker's function comes from the owner, so this room
+sits below ``pipeline`` and never imports it. Only the options and the plan cross between processes,
+so a Ray cluster needs the package installed on every node and the recording and the output folder
+on a filesystem every node sees.
+
+Each worker starts its share like a resumed run: the subject tracking begins afresh at its first
+chunk. A chunk's fit does not depend on other chunks, so the tracks equal those of one process.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import multiprocessing
+import os
+from collections.abc import Callable, Sequence
+from concurrent.futures import FIRST_EXCEPTION, ProcessPoolExecutor, wait
+from pathlib import Path
+from typing import Any
+
+import pyarrow.parquet as pq
+
+from mvhmr_logs.errors import ConfigError, MvhmrError
+from mvhmr_logs.export.chunked import CHUNK_KEY
+from mvhmr_logs.export.options import ProcessOptions
+
+POLL_S = 1.0  # how often the owner looks for finished parts
+Chunk = tuple[int, int]  # (first_frame, last_frame), inclusive
+Dropped = list[tuple[int, int, str]]  # rows dropped as non-finite: (frame_index, person_id, column)
+
+
+def split_plan(plan: Sequence[Chunk], shares: int) -> list[list[Chunk]]:
+    """``plan`` cut into at most ``shares`` contiguous runs of chunks whose lengths differ by at most one."""
+    shares = max(1, min(shares, len(plan)))
+    base, extra = divmod(len(plan), shares)
+    out, start = [], 0
+    for k in range(shares):
+        stop = start + base + (k < extra)
+        out.append(list(plan[start:stop]))
+        start = stop
+    return [share for share in out if share]
+
+
+def threads_per_worker(options: ProcessOptions, workers: int) -> int:
+    """``options.worker_threads``, else this machine's cores shared evenly (at least one each)."""
+    if options.worker_threads is not None:
+        return options.worker_threads
+    return max(1, (os.cpu_count() or 1) // max(1, workers))
+
+
+def absolute_paths(options: ProcessOptions) -> ProcessOptions:
+    """``options`` with every path absolute: a worker's working folder is not the owner's (Ray's is not)."""
+    changes: dict[str, Any] = {"out_dir": options.output_dir.resolve()}
+    for f in dataclasses.fields(options):
+        value = getattr(options, f.name)
+        if isinstance(value, Path) and f.name != "out_dir":
+            changes[f.name] = value.resolve()
+    return dataclasses.replace(options, **changes)
+
+
+class PartsWatcher:
+    """Counts the frame sets of the chunk parts that appear in ``parts_dir`` (reading each new part's
+    record once), for the progress bar."""
+
+    def __init__(self, parts_dir: Path, advance: Callable[[int], None]) -> None:
+        self.parts_dir = parts_dir
+        self.advance = advance
+        self.seen = set(self._parts())
+
+    def _parts(self) -> list[Path]:
+        return sorted(self.parts_dir.glob("chunk-*.parquet")) if self.parts_dir.is_dir() else []
+
+    def poll(self) -> None:
+        import json  # noqa: PLC0415
+
+        for part in self._parts():
+            if part in self.seen:
+                continue
+            self.seen.add(part)
+            record = json.loads((pq.read_schema(part).metadata or {})[CHUNK_KEY])
+            self.advance(int(record["info"].get("framesets_read", 0)))
+
+
+Work = Callable[[ProcessOptions, list[Chunk]], Dropped]  # a module-level function: it is pickled by name
+
+
+def _work(work: Work, options: ProcessOptions, share: list[Chunk], threads: int) -> Dropped:
+    """One worker: its share of the plan, on ``threads`` torch threads."""
+    import torch  # noqa: PLC0415
+
+    torch.set_num_threads(threads)
+    return work(options, share)
+
+
+def run_distributed(
+    options: ProcessOptions, plan: Sequence[Chunk], work: Work, progress: Any = None
+) -> Dropped:
+    """Run ``work`` on shares of ``plan``'s chunks in ``options.workers`` workers (``options.executor``);
+    returns the rows the workers dropped as non-finite. A worker's error is raised once every other
+    worker has finished its share (their chunks are kept)."""
+    options = absolute_paths(options)
+    shares = split_plan(plan, options.workers)
+    threads = threads_per_worker(options, len(shares))
+
+    def advance(framesets: int) -> None:
+        if progress is not None:
+            progress.advance(framesets, f"{len(shares)} workers")
+
+    watcher = PartsWatcher(options.output_dir / "tracks.parts", advance)
+    if options.executor == "ray":
+        results = _on_ray(work, options, shares, threads, watcher)
+    else:
+        results = _on_processes(work, options, shares, threads, watcher)
+    watcher.poll()
+    errors = [r for r in results if isinstance(r, BaseException)]
+    if errors:
+        raise errors[0]
+    return [d for r in results for d in r]
+
+
+def _on_processes(
+    work: Work, options: ProcessOptions, shares: list[list[Chunk]], threads: int, watcher: PartsWatcher
+) -> list[Any]:
+    # spawn: a fork of a process holding torch threads and open files is not safe
+    context = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(len(shares), mp_context=context) as pool:
+        futures = [pool.submit(_work, work, options, share, threads) for share in shares]
+        pending = set(futures)
+        while pending:
+            _, pending = wait(pending, timeout=POLL_S, return_when=FIRST_EXCEPTION)
+            watcher.poll()
+    return [f.exception() or f.result() for f in futures]
+
+
+def _on_ray(
+    work: Work, options: ProcessOptions, shares: list[list[Chunk]], threads: int, watcher: PartsWatcher
+) -> list[Any]:
+    try:
+        import ray  # noqa: PLC0415
+    except ImportError as error:
+        raise ConfigError("--executor ray needs Ray: pip install 'mvhmr-logs[distributed]'") from error
+    if not ray.is_initialized():
+        ray.init(address=options.ray_address, include_dashboard=False, log_to_driver=False)
+    wants_gpu = options.device.startswith("cuda") or (
+        options.device == "auto" and ray.cluster_resources().get("GPU", 0) > 0
+    )
+    task = ray.remote(num_cpus=threads, num_gpus=1 if wants_gpu else 0, max_retries=0)(_work)
+    refs = [task.remote(work, options, share, threads) for share in shares]
+    pending = list(refs)
+    while pending:
+        _, pending = ray.wait(pending, num_returns=1, timeout=POLL_S)
+        watcher.poll()
+    results: list[Any] = []
+    for ref in refs:
+        try:
+            results.append(ray.get(ref))
+        except ray.exceptions.RayTaskError as error:
+            cause = error.cause
+            results.append(
+                cause if isinstance(cause, MvhmrError) else MvhmrError(f"a Ray worker failed: {cause}")
+            )
+    return results

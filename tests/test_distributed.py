@@ -1,0 +1,163 @@
+"""Chunk plans and the distributed runner: shares of a run's chunks in worker processes (or Ray)
+give the same outputs as one process, and any set of finished chunks is resumed around."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+from pipeline_scene import FRAMES, write_scene
+
+from mvhmr_logs.distributed import split_plan
+from mvhmr_logs.distributed.runner import absolute_paths
+from mvhmr_logs.errors import ConfigError
+from mvhmr_logs.export.chunked import ChunkRecord, plan_chunks
+from mvhmr_logs.export.options import ProcessOptions
+from mvhmr_logs.export.rrd import rows_per_entity
+from mvhmr_logs.pipeline import process
+
+
+def _record(first: int, last: int) -> ChunkRecord:
+    return ChunkRecord(0, first, last, {})
+
+
+def test_plan_cuts_the_run_into_chunks_of_the_batch() -> None:
+    assert plan_chunks(range(7), 3) == [(0, 2), (3, 5), (6, 6)]
+    # --every 2: frame indices skip, chunks still hold 3 frame sets each
+    assert plan_chunks(range(0, 14, 2), 3) == [(0, 4), (6, 10), (12, 12)]
+    assert plan_chunks([], 3) == []
+
+
+def test_plan_leaves_out_finished_chunks_and_never_reaches_across_one() -> None:
+    frames = list(range(10))
+    # chunks 2..3 and 7 done (e.g. by two workers of an interrupted distributed run)
+    plan = plan_chunks(frames, 4, [_record(2, 3), _record(7, 7)])
+    assert plan == [(0, 1), (4, 6), (8, 9)]
+    # what is planned and what is done cover every frame set exactly once, whatever the size
+    for size in (1, 2, 3, 5, 32):
+        plan = plan_chunks(frames, size, [_record(2, 3), _record(7, 7)])
+        covered = [f for lo, hi in plan for f in frames if lo <= f <= hi] + [2, 3, 7]
+        assert sorted(covered) == frames
+        assert all(hi - lo + 1 <= size for lo, hi in plan)
+    assert plan_chunks(frames, 4, [_record(0, 9)]) == []
+
+
+def test_split_plan_gives_contiguous_balanced_shares() -> None:
+    plan = [(i, i) for i in range(10)]
+    shares = split_plan(plan, 3)
+    assert [len(s) for s in shares] == [4, 3, 3]
+    assert [c for s in shares for c in s] == plan
+    assert split_plan(plan[:2], 8) == [[(0, 0)], [(1, 1)]]  # never an empty share
+    assert split_plan([], 4) == []
+
+
+def test_workers_get_absolute_paths(tmp_path, monkeypatch) -> None:
+    monkeypatch.chdir(tmp_path)
+    options = absolute_paths(ProcessOptions(input=Path("a.mcap"), models_dir=Path("models")))
+    assert options.input == tmp_path / "a.mcap" and options.models_dir == tmp_path / "models"
+    assert options.out_dir == tmp_path / "a.mvhmr"
+
+
+def test_bad_worker_settings_are_refused() -> None:
+    with pytest.raises(ConfigError, match="--workers"):
+        ProcessOptions(input="a.mcap", workers=0)
+    with pytest.raises(ConfigError, match="--executor"):
+        ProcessOptions(input="a.mcap", executor="slurm")
+
+
+# ---- whole runs ---------------------------------------------------------------------------------
+STEPS = 8
+COLUMNS_EXACT = (
+    "frame_index",
+    "timestamp_ns",
+    "person_id",
+    "views",
+    "body_model",
+    "frame_of_reference",
+    "tta_steps",
+)
+
+
+@pytest.fixture(scope="module")
+def scene(tmp_path_factory):
+    from mvhmr_logs.body import load_body_model
+
+    path = tmp_path_factory.mktemp("scene") / "scene.mcap"
+    write_scene(path, load_body_model("anny"))
+    return path
+
+
+def _options(path, out, **kw) -> ProcessOptions:
+    base = dict(detector="log", steps=STEPS, batch_frames=1, rrd_images="thumb", device="cpu", quiet=True)
+    base.update(kw)
+    return ProcessOptions(input=path, out_dir=out, **base)
+
+
+@pytest.fixture(scope="module")
+def one_process(scene, tmp_path_factory):
+    out = tmp_path_factory.mktemp("one")
+    process(_options(scene, out, keep_parts=True))
+    return out
+
+
+def _assert_same_tracks(a_dir, b_dir) -> None:
+    a, b = pq.read_table(a_dir / "tracks.parquet"), pq.read_table(b_dir / "tracks.parquet")
+    assert a.schema.equals(b.schema, check_metadata=False)
+    assert a.num_rows == b.num_rows > 0
+    for name in a.schema.names:
+        if name in COLUMNS_EXACT:
+            assert a.column(name).to_pylist() == b.column(name).to_pylist(), name
+        else:
+            np.testing.assert_allclose(_flat(a.column(name)), _flat(b.column(name)), atol=1e-5, err_msg=name)
+    ta, tb = pq.read_table(a_dir / "traces.parquet"), pq.read_table(b_dir / "traces.parquet")
+    assert ta.num_rows == tb.num_rows > 0
+
+
+def _flat(column) -> np.ndarray:
+    import pyarrow.compute as pc
+
+    while hasattr(column.type, "value_type"):
+        column = pc.list_flatten(column)
+    return np.asarray(column.to_numpy(zero_copy_only=False), dtype=float)
+
+
+@pytest.mark.slow
+def test_two_worker_processes_give_the_tracks_of_one(scene, one_process, tmp_path) -> None:
+    result = process(_options(scene, tmp_path, workers=2, worker_threads=1))
+    _assert_same_tracks(one_process, tmp_path)
+    assert result.run["framesets"]["read"] == FRAMES and result.run["workers"] == 2
+    assert result.run["rows"] == pq.read_table(one_process / "tracks.parquet").num_rows
+    assert not (tmp_path / "tracks.parts").exists()
+    # every frame's entities once; each worker logs the camera transforms at its first frame
+    rows, single = rows_per_entity(tmp_path / "run.rrd"), rows_per_entity(one_process / "run.rrd")
+    assert rows.pop("/tf") == 2 * single.pop("/tf")
+    assert rows == single
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("workers", [1, 2])
+def test_a_run_with_holes_resumes_around_its_finished_chunks(scene, one_process, tmp_path, workers) -> None:
+    # as an interrupted distributed run leaves it: chunks 1 and 3 finished, the rest not
+    for name in ("tracks.parts", "traces.parts"):
+        (tmp_path / name).mkdir()
+        for first in (1, 3):
+            part = f"chunk-{first:09d}.parquet"
+            shutil.copy(one_process / name / part, tmp_path / name / part)
+    result = process(_options(scene, tmp_path, workers=workers, worker_threads=1))
+    assert result.resumed_after_frame == 3
+    _assert_same_tracks(one_process, tmp_path)
+    assert result.run["framesets"]["read"] == FRAMES
+
+
+@pytest.mark.slow
+def test_ray_workers_give_the_tracks_of_one(scene, one_process, tmp_path) -> None:
+    ray = pytest.importorskip("ray")
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    try:
+        process(_options(scene, tmp_path, workers=2, worker_threads=1, executor="ray"))
+    finally:
+        ray.shutdown()
+    _assert_same_tracks(one_process, tmp_path)
