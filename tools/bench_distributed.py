@@ -95,12 +95,17 @@ def main() -> None:
         "workers_s": round(statistics.median(many), 2),
         "ratio": round(statistics.median(one) / statistics.median(many), 3),
         "landmark_calibration_s": round(statistics.median(calib), 2),
-        "max_joint_difference_mm": round(diff_mm, 4),
+        "joints_apart_median_mm": round(float(np.median(apart_mm)), 3),
+        "joints_apart_max_mm": round(float(apart_mm.max()), 3),
+        "reprojection_px_one_process": round(float(np.nanmean(err_a)), 3),
+        "reprojection_px_workers": round(float(np.nanmean(err_b)), 3),
         "rows_equal": a.shape == b.shape,
     }
     print(
-        f"one process / {args.workers} workers: {figures['ratio']:.2f}x; joints differ by at most "
-        f"{diff_mm:.3f} mm"
+        f"one process / {args.workers} workers: {figures['ratio']:.2f}x; joints apart by "
+        f"{figures['joints_apart_median_mm']:.2f} mm median ({figures['joints_apart_max_mm']:.1f} max); "
+        f"reprojection {figures['reprojection_px_one_process']:.2f} / "
+        f"{figures['reprojection_px_workers']:.2f} px"
     )
     print(json.dumps(figures))
 
