@@ -119,9 +119,11 @@ def process_cmd(
     result = process(options, progress=progress)
     if not options.quiet:
         run = result.run
+        wall = run.get("timings_s", {}).get("wall_this_run")
+        workers = f" on {run['workers']} workers" if run.get("workers", 1) > 1 else ""
         typer.echo(f"{result.out_dir}: {run['rows']} rows from {run['framesets']['read']} frame sets "
-                   f"({run['framesets']['skipped']} skipped), {run.get('seconds_per_frameset')} s/frame set",
-                   err=True)
+                   f"({run['framesets']['skipped']} skipped), {run.get('seconds_per_frameset')} s/frame set"
+                   f"{workers}" + (f", {wall:.0f} s wall" if wall is not None else ""), err=True)
 
 
 # -- smooth (export) --------------------------------------------------------------------------------

@@ -12,6 +12,7 @@ import dataclasses
 import hashlib
 import itertools
 import json
+import shutil
 import time
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
@@ -436,7 +437,7 @@ class _Run:
     mode: str
     device: str
     cameras: dict[str, CameraModel]
-    stages: Pipeline
+    stages: Pipeline | None
     tracks: TracksWriter
     rrd: RrdWriter
 
@@ -502,6 +503,7 @@ def _run_chunk(run: _Run, chunk: Sequence[FrameSet], index: int, ingest_s: float
     stats.framesets_read = len(chunk)
     stats.timings_s["ingest"] = ingest_s
     stats.timings_s["total"] += ingest_s
+    assert run.stages is not None, "a run's owner hands its stages back only when workers fit"
     rows, traces, visuals, result = run.stages.process_chunk(
         chunk, stats, ctimer, want_images=run.options.rrd_images != "none"
     )
@@ -545,8 +547,7 @@ def process_chunks(options: ProcessOptions, plan: Sequence[tuple[int, int]]) -> 
 
 
 def _clear_outputs(out: Path) -> None:
-    import shutil
-
+    """``--overwrite``: every output and resume record of an earlier run in ``out``."""
     for name in ("tracks", "traces"):
         (out / f"{name}.parquet").unlink(missing_ok=True)
     for name in ("tracks.parts", "traces.parts", "run.parts"):
@@ -561,6 +562,8 @@ def process(options: ProcessOptions, progress: Any = None) -> ProcessResult:
     ``progress``: an object with ``start(total)``, ``advance(n, info)``, ``message(text)``,
     ``stop()`` (the CLI's rich bar), or None. With ``options.workers`` > 1 the chunks are shared
     among that many worker processes (``distributed/``); this process plans, calibrates, merges.
+    Worker processes are spawned, so a script that calls this must guard its entry point with
+    ``if __name__ == "__main__":``.
     """
     t0 = time.perf_counter()
     out = options.output_dir
@@ -611,6 +614,9 @@ def process(options: ProcessOptions, progress: Any = None) -> ProcessResult:
     if options.workers > 1 and len(plan) > 1:
         from mvhmr_logs.distributed import run_distributed
 
+        run.stages = None  # the workers build their own; free this process's models (and GPU memory)
+        if run.device.startswith("cuda"):
+            torch.cuda.empty_cache()
         try:
             dropped = run_distributed(options, plan, process_chunks, progress)
         finally:  # what the workers finished is kept, and a rerun goes on from there

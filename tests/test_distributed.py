@@ -3,6 +3,7 @@ give the same outputs as one process, and any set of finished chunks is resumed 
 
 from __future__ import annotations
 
+import dataclasses
 import shutil
 from pathlib import Path
 
@@ -11,9 +12,9 @@ import pyarrow.parquet as pq
 import pytest
 from pipeline_scene import FRAMES, write_scene
 
-from mvhmr_logs.distributed import split_plan
+from mvhmr_logs.distributed import run_distributed, split_plan
 from mvhmr_logs.distributed.runner import absolute_paths
-from mvhmr_logs.errors import ConfigError
+from mvhmr_logs.errors import ConfigError, InputError
 from mvhmr_logs.export.chunked import ChunkRecord, plan_chunks
 from mvhmr_logs.export.options import ProcessOptions
 from mvhmr_logs.export.rrd import rows_per_entity
@@ -161,3 +162,30 @@ def test_ray_workers_give_the_tracks_of_one(scene, one_process, tmp_path) -> Non
     finally:
         ray.shutdown()
     _assert_same_tracks(one_process, tmp_path)
+
+
+def _work_failing_on_frame_3(options: ProcessOptions, share: list[tuple[int, int]]) -> list:
+    """A worker's stand-in: marks each chunk it was given, fails on the share holding frame 3."""
+    for first, _ in share:
+        (options.output_dir / f"done-{first}").touch()
+    if any(lo <= 3 <= hi for lo, hi in share):
+        raise InputError(f"{options.input}: frame set 3 does not decode")
+    return [(first, 0, "transl") for first, _ in share]
+
+
+@pytest.mark.slow  # spawns worker processes (each imports torch)
+def test_a_failing_worker_is_raised_after_the_others_finish(tmp_path) -> None:
+    options = ProcessOptions(input=tmp_path / "a.mcap", out_dir=tmp_path, workers=2, worker_threads=1)
+    plan = [(i, i) for i in range(6)]
+    with pytest.raises(InputError, match="frame set 3"):
+        run_distributed(options, plan, _work_failing_on_frame_3)
+    assert sorted(p.name for p in tmp_path.glob("done-*")) == [f"done-{i}" for i in range(6)]
+    options = dataclasses.replace(options, workers=3)
+    with pytest.raises(InputError):
+        run_distributed(options, plan, _work_failing_on_frame_3)
+    ok = dataclasses.replace(options, workers=2)
+    assert run_distributed(ok, plan[:3], _work_failing_on_frame_3) == [
+        (0, 0, "transl"),
+        (1, 0, "transl"),
+        (2, 0, "transl"),
+    ]

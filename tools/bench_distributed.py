@@ -7,11 +7,11 @@ alternating one process (torch on all cores) and N workers (``--worker-threads``
 ``--repeats`` times each. Reported: wall seconds of each run, the ratio one process / N workers
 (above 1: the workers are faster), the landmark calibration's share (done once, before the workers
 start), the two runs' mean reprojection error, and how far apart their joints are (median and
-largest, per joint). A chunk's fit does not depend on which process ran it, but every worker starts
-BlazePose's tracking afresh at its first frame set (as a resumed run does), and the tracked crops
-then take another path: the keypoints of later shares differ by a few pixels, which the fit carries
-into the joints. With ``--detector log`` the two runs agree to float rounding. The last line
-printed is one JSON object with the figures.
+largest, per joint, over the rows that moved at all). A chunk's fit does not depend on which
+process ran it, but every worker starts BlazePose's tracking afresh at its first frame set (as a
+resumed run does), and the tracked crops then take another path: the keypoints of later shares
+differ by a few pixels, which the fit carries into the joints. With ``--detector log`` the two runs
+agree to float rounding. The last line printed is one JSON object with the figures.
 """
 
 from __future__ import annotations
@@ -86,7 +86,8 @@ def main() -> None:
                 flush=True,
             )
         (a, err_a), (b, err_b) = _joints(Path(tmp) / "one"), _joints(Path(tmp) / "many")
-        apart_mm = np.linalg.norm(a - b, axis=-1) * 1000 if a.shape == b.shape else np.full(1, np.nan)
+        apart_mm = np.linalg.norm(a - b, axis=-1) * 1000 if a.shape == b.shape else np.full((1, 1), np.nan)
+    moved = apart_mm.max(axis=1) > 1e-3  # rows the workers' runs did not reproduce to float rounding
     figures = {
         "cores": cores,
         "workers": args.workers,
@@ -95,15 +96,17 @@ def main() -> None:
         "workers_s": round(statistics.median(many), 2),
         "ratio": round(statistics.median(one) / statistics.median(many), 3),
         "landmark_calibration_s": round(statistics.median(calib), 2),
-        "joints_apart_median_mm": round(float(np.median(apart_mm)), 3),
+        "rows_moved": int(moved.sum()),
+        "joints_apart_median_mm": round(float(np.median(apart_mm[moved])) if moved.any() else 0.0, 3),
         "joints_apart_max_mm": round(float(apart_mm.max()), 3),
         "reprojection_px_one_process": round(float(np.nanmean(err_a)), 3),
         "reprojection_px_workers": round(float(np.nanmean(err_b)), 3),
         "rows_equal": a.shape == b.shape,
     }
     print(
-        f"one process / {args.workers} workers: {figures['ratio']:.2f}x; joints apart by "
-        f"{figures['joints_apart_median_mm']:.2f} mm median ({figures['joints_apart_max_mm']:.1f} max); "
+        f"one process / {args.workers} workers: {figures['ratio']:.2f}x; {figures['rows_moved']} rows moved, "
+        f"joints apart by {figures['joints_apart_median_mm']:.2f} mm median "
+        f"({figures['joints_apart_max_mm']:.1f} max); "
         f"reprojection {figures['reprojection_px_one_process']:.2f} / "
         f"{figures['reprojection_px_workers']:.2f} px"
     )
