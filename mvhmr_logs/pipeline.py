@@ -42,6 +42,7 @@ MIN_CONFIDENT_KEYPOINTS = 6  # a view "sees" the subject with at least this many
 
 
 LANDMARKS_FILE = "landmarks.json"  # the run's landmark self-calibration, reused on resume
+LOCK_FILE = ".lock"  # held by the process that owns the run
 LANDMARK_MIN_STEPS = 100  # TTA steps of the fit the calibration learns from, whatever --steps says
 
 
@@ -566,10 +567,28 @@ def process(options: ProcessOptions, progress: Any = None) -> ProcessResult:
     ``if __name__ == "__main__":``.
     """
     t0 = time.perf_counter()
-    out = options.output_dir
-    config = options.config()
     if not Path(options.input).is_file():
         raise InputError(f"{options.input}: no such recording")
+    options.output_dir.mkdir(parents=True, exist_ok=True)
+    with _output_lock(options.output_dir):
+        return _process_locked(options, progress, t0)
+
+
+@contextmanager
+def _output_lock(out: Path) -> Iterator[None]:
+    """Hold ``out/.lock`` for the run: two runs writing one folder would corrupt each other's parts."""
+    import fcntl  # noqa: PLC0415 - POSIX only, like the rest of the run's file handling
+
+    with open(out / LOCK_FILE, "w") as handle:
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise ConfigError(f"{out}: another mvhmr-logs process is writing there") from None
+        yield
+
+
+def _process_locked(options: ProcessOptions, progress: Any, t0: float) -> ProcessResult:
+    out, config = options.output_dir, options.config()
     run_json = out / "run.json"
     say = progress.message if progress is not None else (lambda text: None)
     if options.overwrite:

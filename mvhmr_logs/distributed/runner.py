@@ -20,6 +20,7 @@ import multiprocessing
 import os
 from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_EXCEPTION, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 from typing import Any
 
@@ -131,10 +132,26 @@ def _on_processes(
     with ProcessPoolExecutor(len(shares), mp_context=context) as pool:
         futures = [pool.submit(_work, work, options, share, threads) for share in shares]
         pending = set(futures)
-        while pending:
-            _, pending = wait(pending, timeout=POLL_S, return_when=FIRST_EXCEPTION)
-            watcher.poll()
-    return [f.exception() or f.result() for f in futures]
+        try:
+            while pending:
+                _, pending = wait(pending, timeout=POLL_S, return_when=FIRST_EXCEPTION)
+                watcher.poll()
+        except (
+            BaseException
+        ):  # Ctrl-C or a kill of this process: stop the workers now, not at their share's end
+            # (the executor has no public way to stop a running call)
+            for process in list(getattr(pool, "_processes", {}).values()):
+                process.terminate()
+            raise
+    return [_outcome(f.exception(), f) for f in futures]
+
+
+def _outcome(error: BaseException | None, future: Any) -> Any:
+    if isinstance(error, BrokenProcessPool):
+        return MvhmrError(
+            "a worker process died (killed, or out of memory?); rerun the same command to go on"
+        )
+    return error if error is not None else future.result()
 
 
 def _on_ray(
@@ -152,9 +169,14 @@ def _on_ray(
     task = ray.remote(num_cpus=threads, num_gpus=1 if wants_gpu else 0, max_retries=0)(_work)
     refs = [task.remote(work, options, share, threads) for share in shares]
     pending = list(refs)
-    while pending:
-        _, pending = ray.wait(pending, num_returns=1, timeout=POLL_S)
-        watcher.poll()
+    try:
+        while pending:
+            _, pending = ray.wait(pending, num_returns=1, timeout=POLL_S)
+            watcher.poll()
+    except BaseException:
+        for ref in pending:
+            ray.cancel(ref, force=True)
+        raise
     results: list[Any] = []
     for ref in refs:
         try:
