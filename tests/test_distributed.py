@@ -200,3 +200,12 @@ def test_a_second_run_into_a_folder_in_use_is_refused(tmp_path) -> None:
     out.mkdir()
     with _output_lock(out), pytest.raises(ConfigError, match="another mvhmr-logs process"):
         process(ProcessOptions(input=recording, out_dir=out))
+
+
+def test_local_workers_take_the_gpus_in_turn() -> None:
+    from mvhmr_logs.distributed.runner import worker_device
+
+    assert [worker_device("auto", i, 2) for i in range(3)] == ["cuda:0", "cuda:1", "cuda:0"]
+    assert worker_device("cuda", 1, 4) == "cuda:1"
+    assert worker_device("auto", 1, 1) == "auto" and worker_device("auto", 1, 0) == "auto"
+    assert worker_device("cuda:3", 0, 4) == "cuda:3" and worker_device("cpu", 1, 4) == "cpu"

@@ -90,11 +90,25 @@ class PartsWatcher:
 Work = Callable[[ProcessOptions, list[Chunk]], Dropped]  # a module-level function: it is pickled by name
 
 
-def _work(work: Work, options: ProcessOptions, share: list[Chunk], threads: int) -> Dropped:
-    """One worker: its share of the plan, on ``threads`` torch threads."""
+def worker_device(device: str, index: int, gpus: int) -> str:
+    """The device of local worker ``index``: with ``auto`` or ``cuda`` and several GPUs, the workers
+    take them in turn (``cuda:0``, ``cuda:1``, ...); an explicit ``cuda:N`` or ``cpu`` is kept."""
+    if device in ("auto", "cuda") and gpus > 1:
+        return f"cuda:{index % gpus}"
+    return device
+
+
+def _work(
+    work: Work, options: ProcessOptions, share: list[Chunk], threads: int, index: int | None = None
+) -> Dropped:
+    """One worker: its share of the plan, on ``threads`` torch threads; ``index``: the local worker's
+    number, to spread local workers over this machine's GPUs (None on Ray, which assigns GPUs itself)."""
     import torch  # noqa: PLC0415
 
     torch.set_num_threads(threads)
+    if index is not None:
+        gpus = torch.cuda.device_count() if torch.cuda.is_available() else 0
+        options = dataclasses.replace(options, device=worker_device(options.device, index, gpus))
     return work(options, share)
 
 
@@ -130,7 +144,7 @@ def _on_processes(
     # spawn: a fork of a process holding torch threads and open files is not safe
     context = multiprocessing.get_context("spawn")
     with ProcessPoolExecutor(len(shares), mp_context=context) as pool:
-        futures = [pool.submit(_work, work, options, share, threads) for share in shares]
+        futures = [pool.submit(_work, work, options, share, threads, i) for i, share in enumerate(shares)]
         pending = set(futures)
         try:
             while pending:
