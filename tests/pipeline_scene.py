@@ -16,6 +16,7 @@ import torch
 
 from mvhmr_logs.body.base import BodyModel
 from mvhmr_logs.body.keypoints import get_layout
+from mvhmr_logs.export.options import ProcessOptions
 from mvhmr_logs.geometry.projection import look_at
 from mvhmr_logs.geometry.rotations import axis_angle_to_rotmat
 from mvhmr_logs.ingest.writer import FoxgloveMcapWriter
@@ -27,6 +28,14 @@ FRAME_NS = 33_333_333
 FRAMES = 5
 NO_PERSON, ONE_VIEW = 2, 4
 LAYOUT = "blazepose33"
+STEPS = 8  # TTA steps of the test runs: enough to fit the noise-free keypoints, seconds per run
+
+
+def scene_options(path: Path, out: Path, **overrides) -> ProcessOptions:
+    """``process`` options for the scene: keypoints from the log, few steps, CPU, quiet."""
+    base = dict(detector="log", steps=STEPS, batch_frames=2, rrd_images="thumb", device="cpu", quiet=True)
+    base.update(overrides)
+    return ProcessOptions(input=path, out_dir=out, **base)
 
 
 def ring_cameras(n: int = 4, radius: float = 3.2) -> dict[str, CameraModel]:

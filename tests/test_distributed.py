@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
-from pipeline_scene import FRAMES, write_scene
+from pipeline_scene import FRAMES, scene_options, write_scene
 
 from mvhmr_logs.distributed import run_distributed, split_plan
 from mvhmr_logs.distributed.runner import absolute_paths
@@ -70,7 +70,6 @@ def test_bad_worker_settings_are_refused() -> None:
 
 
 # ---- whole runs ---------------------------------------------------------------------------------
-STEPS = 8
 COLUMNS_EXACT = (
     "frame_index",
     "timestamp_ns",
@@ -91,10 +90,8 @@ def scene(tmp_path_factory):
     return path
 
 
-def _options(path, out, **kw) -> ProcessOptions:
-    base = dict(detector="log", steps=STEPS, batch_frames=1, rrd_images="thumb", device="cpu", quiet=True)
-    base.update(kw)
-    return ProcessOptions(input=path, out_dir=out, **base)
+def _options(path, out, **overrides) -> ProcessOptions:
+    return scene_options(path, out, batch_frames=1, **overrides)  # one chunk per frame set
 
 
 @pytest.fixture(scope="module")

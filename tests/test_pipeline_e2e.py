@@ -8,7 +8,7 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 import rerun as rr
-from pipeline_scene import FRAMES, NO_PERSON, ONE_VIEW, write_scene
+from pipeline_scene import FRAMES, NO_PERSON, ONE_VIEW, STEPS, scene_options, write_scene
 
 from mvhmr_logs.errors import ConfigError
 from mvhmr_logs.export.options import ProcessOptions, load_options
@@ -19,7 +19,6 @@ from mvhmr_logs.pipeline import SimulatedCrash, process
 
 pytestmark = pytest.mark.slow  # whole runs of the pipeline: minutes on 2 busy cores
 
-STEPS = 8
 # The fitted body's COCO joints against the true ones, projected: a 2D fit to 33 noisy (0.5 px)
 # keypoints at ~250 px body height; errors beyond this mean a wrong frame or a failed fit.
 MAX_MEDIAN_REPROJECTION_PX = 8.0
@@ -39,17 +38,11 @@ def scene(tmp_path_factory, body):
     return path, truth
 
 
-def _options(path, out, **kw) -> ProcessOptions:
-    base = dict(detector="log", steps=STEPS, batch_frames=2, rrd_images="thumb", device="cpu", quiet=True)
-    base.update(kw)
-    return ProcessOptions(input=path, out_dir=out, **base)
-
-
 @pytest.fixture(scope="module")
 def full_run(scene, tmp_path_factory):
     path, truth = scene
     out = tmp_path_factory.mktemp("full")
-    result = process(_options(path, out))
+    result = process(scene_options(path, out))
     return result, truth
 
 
@@ -137,10 +130,10 @@ def test_rrd_loads_back_with_expected_entities(full_run) -> None:
 def test_interrupted_run_resumes_to_the_same_table(scene, full_run, tmp_path) -> None:
     path, _ = scene
     with pytest.raises(SimulatedCrash):
-        process(_options(path, tmp_path, fail_after_chunks=1))
+        process(scene_options(path, tmp_path, fail_after_chunks=1))
     partial = pq.read_table(tmp_path / "tracks.parquet")
     assert partial.column("frame_index").to_pylist() == [0, 1]  # valid after one chunk
-    resumed = process(_options(path, tmp_path))
+    resumed = process(scene_options(path, tmp_path))
     assert resumed.resumed_after_frame == 1
     full = pq.read_table(full_run[0].out_dir / "tracks.parquet")
     again = pq.read_table(tmp_path / "tracks.parquet")
@@ -168,7 +161,7 @@ def test_interrupted_run_resumes_to_the_same_table(scene, full_run, tmp_path) ->
     assert rows.pop("/tf") == 2 * full_rows.pop("/tf")
     assert rows == full_rows
     # a third run: already complete, nothing redone
-    third = process(_options(path, tmp_path))
+    third = process(scene_options(path, tmp_path))
     assert third.resumed_after_frame is None and third.run["status"] == "complete"
 
 
