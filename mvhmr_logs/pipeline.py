@@ -655,7 +655,7 @@ def _process_locked(options: ProcessOptions, progress: Any, t0: float) -> Proces
             status("running", totals)
             if options.fail_after_chunks is not None and n + 1 >= options.fail_after_chunks:
                 raise SimulatedCrash(f"simulated crash after {n + 1} chunk(s)")
-    if not tracks.finished_chunks():  # nothing at all: still leave a valid, empty tracks.parquet
+    if not finished and not plan:  # nothing at all: still leave a valid, empty tracks.parquet
         tracks.write_chunk(ChunkRecord(0, -1, -1, RunStats().to_json()), [], [])
     tracks.finish(keep_parts=options.keep_parts)
     run.rrd.finish(keep_parts=options.keep_parts)

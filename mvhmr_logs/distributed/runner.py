@@ -24,10 +24,8 @@ from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 from typing import Any
 
-import pyarrow.parquet as pq
-
 from mvhmr_logs.errors import ConfigError, MvhmrError
-from mvhmr_logs.export.chunked import CHUNK_KEY
+from mvhmr_logs.export.chunked import read_record
 from mvhmr_logs.export.options import ProcessOptions
 
 POLL_S = 1.0  # how often the owner looks for finished parts
@@ -77,14 +75,10 @@ class PartsWatcher:
         return sorted(self.parts_dir.glob("chunk-*.parquet")) if self.parts_dir.is_dir() else []
 
     def poll(self) -> None:
-        import json  # noqa: PLC0415
-
         for part in self._parts():
-            if part in self.seen:
-                continue
-            self.seen.add(part)
-            record = json.loads((pq.read_schema(part).metadata or {})[CHUNK_KEY])
-            self.advance(int(record["info"].get("framesets_read", 0)))
+            if part not in self.seen:
+                self.seen.add(part)
+                self.advance(int(read_record(part).info.get("framesets_read", 0)))
 
 
 Work = Callable[[ProcessOptions, list[Chunk]], Dropped]  # a module-level function: it is pickled by name

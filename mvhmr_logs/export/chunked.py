@@ -70,6 +70,12 @@ def plan_chunks(
     return plan
 
 
+def read_record(part: Path) -> ChunkRecord:
+    """The record a finished part carries in its metadata (the schema is read, not the rows)."""
+    raw = json.loads((pq.read_schema(part).metadata or {})[CHUNK_KEY])
+    return ChunkRecord(raw["index"], raw["first_frame"], raw["last_frame"], raw["info"])
+
+
 def part_name(first_frame: int, suffix: str) -> str:
     """The part file of the chunk starting at ``first_frame`` (``suffix`` with its dot)."""
     return f"chunk-{max(first_frame, 0):0{PART_DIGITS}d}{suffix}"
@@ -107,12 +113,7 @@ class ChunkedParquetFile:
 
     def finished_chunks(self) -> list[ChunkRecord]:
         """The chunks already written (from the parts' metadata), in order."""
-        records = []
-        for part in self.part_paths():
-            meta = pq.read_schema(part).metadata or {}
-            raw = json.loads(meta[CHUNK_KEY])
-            records.append(ChunkRecord(raw["index"], raw["first_frame"], raw["last_frame"], raw["info"]))
-        return records
+        return [read_record(part) for part in self.part_paths()]
 
     def stored_metadata(self) -> dict[str, str] | None:
         """The metadata of the first existing part (to check a resume uses the same config)."""
