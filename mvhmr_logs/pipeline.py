@@ -613,7 +613,7 @@ def _process_locked(options: ProcessOptions, progress: Any, t0: float) -> Proces
         resumed_after = max(c.last_frame for c in finished)
         for c in finished:
             totals.merge(RunStats.from_json(c.info))
-        say(f"resuming: {len(finished)} chunk(s) already done (frame sets up to index {resumed_after})")
+        say(f"resuming: {len(finished)} chunk(s) already done ({totals.framesets_read} frame sets)")
     run.rrd.write_header()
     summary = rec.summary()
     total = summary.get("sync", {}).get("frame_sets")
@@ -712,6 +712,7 @@ def _landmarks(
     calibration = stages.calibrate_landmarks(framesets, _Timer(RunStats()))
     seconds = time.perf_counter() - t0
     if calibration is None:
+        path.unlink(missing_ok=True)  # an older run's file must not reach this run's workers or resumes
         say("landmark calibration: too few frame sets see the subject; keeping the model's keypoints")
         return {"points": 0, "seconds": round(seconds, 2)}
     calibration.save(path)
