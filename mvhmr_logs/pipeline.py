@@ -636,14 +636,20 @@ def _process_locked(options: ProcessOptions, progress: Any, t0: float) -> Proces
         run.stages = None  # the workers build their own; free this process's models (and GPU memory)
         if run.device.startswith("cuda"):
             torch.cuda.empty_cache()
+
+        def chunk_done(record: ChunkRecord) -> None:  # a worker finished a chunk: as after one here
+            stats = RunStats.from_json(record.info)
+            totals.merge(stats)
+            if progress is not None:
+                progress.advance(stats.framesets_read, f"{totals.rows} rows, {options.workers} workers")
+            tracks.maybe_consolidate()
+            status("running", totals)
+
         try:
-            dropped = run_distributed(options, plan, process_chunks, progress)
+            dropped = run_distributed(options, plan, process_chunks, chunk_done)
         finally:  # what the workers finished is kept, and a rerun goes on from there
             tracks.consolidate()
         tracks.nan_report.dropped += dropped
-        totals = RunStats()
-        for c in tracks.finished_chunks():
-            totals.merge(RunStats.from_json(c.info))
     else:
         this_run = RunStats()
         timer = _Timer(this_run)

@@ -206,3 +206,18 @@ def test_local_workers_take_the_gpus_in_turn() -> None:
     assert worker_device("cuda", 1, 4) == "cuda:1"
     assert worker_device("auto", 1, 1) == "auto" and worker_device("auto", 1, 0) == "auto"
     assert worker_device("cuda:3", 0, 4) == "cuda:3" and worker_device("cpu", 1, 4) == "cpu"
+
+
+def test_a_workers_writer_leaves_the_merging_to_the_owner(tmp_path) -> None:
+    import pyarrow as pa
+
+    from mvhmr_logs.export.chunked import ChunkedParquetFile
+
+    table = pa.table({"frame_index": pa.array([0, 1], pa.int64())})
+    worker = ChunkedParquetFile(tmp_path / "t.parquet", {"config": "{}"}, consolidate=False)
+    worker.write_chunk(ChunkRecord(0, 0, 1, {"framesets_read": 2}), table)
+    assert not (tmp_path / "t.parquet").exists()  # parts only
+    owner = ChunkedParquetFile(tmp_path / "t.parquet", {"config": "{}"})
+    owner.maybe_consolidate()  # nothing consolidated yet: due at once
+    assert pq.read_table(tmp_path / "t.parquet").column("frame_index").to_pylist() == [0, 1]
+    assert [r.info["framesets_read"] for r in owner.finished_chunks()] == [2]

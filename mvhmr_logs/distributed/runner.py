@@ -25,7 +25,7 @@ from pathlib import Path
 from typing import Any
 
 from mvhmr_logs.errors import ConfigError, MvhmrError
-from mvhmr_logs.export.chunked import read_record
+from mvhmr_logs.export.chunked import ChunkRecord, read_record
 from mvhmr_logs.export.options import ProcessOptions
 
 POLL_S = 1.0  # how often the owner looks for finished parts
@@ -63,12 +63,11 @@ def absolute_paths(options: ProcessOptions) -> ProcessOptions:
 
 
 class PartsWatcher:
-    """Counts the frame sets of the chunk parts that appear in ``parts_dir`` (reading each new part's
-    record once), for the progress bar."""
+    """Hands ``on_chunk`` the record of every chunk part that appears in ``parts_dir`` (once each)."""
 
-    def __init__(self, parts_dir: Path, advance: Callable[[int], None]) -> None:
+    def __init__(self, parts_dir: Path, on_chunk: Callable[[ChunkRecord], None] | None) -> None:
         self.parts_dir = parts_dir
-        self.advance = advance
+        self.on_chunk = on_chunk
         self.seen = set(self._parts())
 
     def _parts(self) -> list[Path]:
@@ -78,7 +77,8 @@ class PartsWatcher:
         for part in self._parts():
             if part not in self.seen:
                 self.seen.add(part)
-                self.advance(int(read_record(part).info.get("framesets_read", 0)))
+                if self.on_chunk is not None:
+                    self.on_chunk(read_record(part))
 
 
 Work = Callable[[ProcessOptions, list[Chunk]], Dropped]  # a module-level function: it is pickled by name
@@ -107,20 +107,19 @@ def _work(
 
 
 def run_distributed(
-    options: ProcessOptions, plan: Sequence[Chunk], work: Work, progress: Any = None
+    options: ProcessOptions,
+    plan: Sequence[Chunk],
+    work: Work,
+    on_chunk: Callable[[ChunkRecord], None] | None = None,
 ) -> Dropped:
     """Run ``work`` on shares of ``plan``'s chunks in ``options.workers`` workers (``options.executor``);
-    returns the rows the workers dropped as non-finite. A worker's error is raised once every other
-    worker has finished its share (their chunks are kept)."""
+    ``on_chunk`` gets each chunk's record as its tracks part appears. Returns the rows the workers
+    dropped as non-finite. A worker's error is raised once every other worker has finished its share
+    (their chunks are kept)."""
     options = absolute_paths(options)
     shares = split_plan(plan, options.workers)
     threads = threads_per_worker(options, len(shares))
-
-    def advance(framesets: int) -> None:
-        if progress is not None:
-            progress.advance(framesets, f"{len(shares)} workers")
-
-    watcher = PartsWatcher(options.output_dir / "tracks.parts", advance)
+    watcher = PartsWatcher(options.output_dir / "tracks.parts", on_chunk)
     if options.executor == "ray":
         results = _on_ray(work, options, shares, threads, watcher)
     else:

@@ -86,7 +86,7 @@ class ChunkedParquetFile:
 
     ``metadata`` (str → JSON str) goes into every part and the consolidated file.
     ``consolidate``: False where other processes write parts into the same folder (distributed
-    runs); then only ``finish`` builds ``path``, in the process that owns the run.
+    runs); then only the process that owns the run builds ``path`` (``maybe_consolidate``, ``finish``).
     """
 
     def __init__(
@@ -145,13 +145,18 @@ class ChunkedParquetFile:
         tmp = part.with_suffix(".parquet.tmp")
         pq.write_table(table, tmp)
         os.replace(tmp, part)
+        if self.consolidate_while_writing:
+            self.maybe_consolidate()
+        return part
+
+    def maybe_consolidate(self) -> None:
+        """Consolidate, unless the last consolidation took more than ``max_consolidate_fraction`` of
+        the time since it (so rebuilding the file never dominates a long run)."""
         now = time.perf_counter()
         self._since_consolidate_s += now - self._last_write_t
         self._last_write_t = now
-        due = self._last_consolidate_s <= self.max_consolidate_fraction * self._since_consolidate_s
-        if self.consolidate_while_writing and due:
+        if self._last_consolidate_s <= self.max_consolidate_fraction * self._since_consolidate_s:
             self.consolidate()
-        return part
 
     def consolidate(self) -> None:
         """Rebuild ``path`` from all parts (streamed part by part) and rename it into place."""

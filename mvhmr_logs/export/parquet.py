@@ -224,6 +224,11 @@ class TracksWriter:
         self.traces.consolidate()
         self.tracks.consolidate()
 
+    def maybe_consolidate(self) -> None:
+        """``consolidate`` when the throttle allows (``ChunkedParquetFile.maybe_consolidate``)."""
+        self.traces.maybe_consolidate()
+        self.tracks.maybe_consolidate()
+
     def finish(self, keep_parts: bool = False) -> None:
         self.traces.finish(keep_parts)
         self.tracks.finish(keep_parts)
