@@ -18,6 +18,8 @@ from __future__ import annotations
 import dataclasses
 import multiprocessing
 import os
+import threading
+import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_EXCEPTION, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
@@ -103,7 +105,16 @@ def _work(
     if index is not None:
         gpus = torch.cuda.device_count() if torch.cuda.is_available() else 0
         options = dataclasses.replace(options, device=worker_device(options.device, index, gpus))
+        threading.Thread(target=_end_when_orphaned, args=(os.getppid(),), daemon=True).start()
     return work(options, share)
+
+
+def _end_when_orphaned(owner: int) -> None:
+    """End this local worker once the owner that started it is gone (killed outright): an orphan
+    would go on writing parts into a folder a rerun may be using."""
+    while os.getppid() == owner:
+        time.sleep(POLL_S)
+    os._exit(1)
 
 
 def run_distributed(
