@@ -96,6 +96,9 @@ def process_cmd(
     device: str = typer.Option(None, "--device", help="auto (default: CUDA when available) | cpu | cuda."),
     batch_frames: int = typer.Option(None, "--batch-frames", help="Frame sets per chunk (default 32)."),
     rrd_images: str = typer.Option(None, "--rrd-images", help="none | thumb (default) | full."),
+    rrd_every: int = typer.Option(
+        None, "--rrd-every", help="run.rrd shows every N-th frame set (default 1); the tracks keep all."
+    ),
     overwrite: bool = typer.Option(None, "--overwrite", help="Start again instead of resuming."),
     quiet: bool = typer.Option(None, "--quiet", help="No progress output."),
     workers: int = typer.Option(None, "--workers", help="Worker processes sharing the chunks (default 1)."),
@@ -111,9 +114,9 @@ def process_cmd(
              "min_views": min_views, "steps": steps, "backbone": backbone, "checkpoint": checkpoint,
              "detector": detector, "detector_weights": detector_weights, "models_dir": models_dir,
              "max_people": max_people, "body_model": body_model, "smpl_model": smpl_model, "device": device,
-             "batch_frames": batch_frames, "rrd_images": rrd_images, "overwrite": overwrite, "quiet": quiet,
-             "workers": workers, "executor": executor, "ray_address": ray_address,
-             "worker_threads": worker_threads}
+             "batch_frames": batch_frames, "rrd_images": rrd_images, "rrd_every": rrd_every,
+             "overwrite": overwrite, "quiet": quiet, "workers": workers, "executor": executor,
+             "ray_address": ray_address, "worker_threads": worker_threads}
     options = load_options(recording, flags, config)
     progress = RichProgress(quiet=options.quiet)
     result = process(options, progress=progress)

@@ -216,7 +216,7 @@ class Pipeline:
                 det = self.detector.detect(fs)
                 det = self.select(fs, det)
             all_det[fs.frame_index] = det
-            if want_images:
+            if want_images and self.options.in_rrd(fs.frame_index):
                 images[fs.frame_index] = {c: keep(fs.images[c].decode()) for c in fs.images}
             seen = [c for c in fs.camera_names if _sees_subject(det.subject(c))]
             if not seen:
@@ -332,10 +332,11 @@ class Pipeline:
         images: dict[int, dict[str, np.ndarray]],
         fused: dict[int, tuple[Any, int]],
     ) -> list[FrameVisual]:
-        """What run.rrd shows per frame set; ``fused`` maps a frame index to (TTA result, its position)."""
+        """What run.rrd shows of the frame sets it shows (``--rrd-every``); ``fused`` maps a frame index
+        to (TTA result, its position)."""
         coco = 17
         out = []
-        for fs in framesets:
+        for fs in (fs for fs in framesets if self.options.in_rrd(fs.frame_index)):
             det = detections[fs.frame_index]
             detected = {
                 c: np.asarray(p.keypoints) for c in fs.camera_names if (p := det.subject(c)) is not None
@@ -521,7 +522,8 @@ def _run_chunk(run: _Run, chunk: Sequence[FrameSet], index: int, ingest_s: float
             run.rrd.log_frame(visual)
         stamps = {v.frame_index: v.timestamp_ns for v in visuals}
         for tr in traces:
-            run.rrd.log_losses(tr.frame_index, stamps[tr.frame_index], tr.person_id, tr.losses)
+            if tr.frame_index in stamps:  # the frame sets run.rrd shows
+                run.rrd.log_losses(tr.frame_index, stamps[tr.frame_index], tr.person_id, tr.losses)
         run.rrd.end_chunk()
     dropped = fused_rows - len(rows)
     if dropped:
@@ -626,6 +628,7 @@ def _process_locked(options: ProcessOptions, progress: Any, t0: float) -> Proces
     def status(state: str, stats: RunStats) -> dict[str, Any]:
         extra = _extra(run.mode, run.device, rec, summary, tracks, resumed_after, landmarks)
         extra["workers"] = options.workers
+        extra["rerun"].update(images=options.rrd_images, every=options.rrd_every)  # what run.rrd shows
         return write_run_json(
             run_json, config=config, input_path=options.input, stats=stats, status=state, extra=extra
         )

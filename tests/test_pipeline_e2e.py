@@ -165,6 +165,29 @@ def test_interrupted_run_resumes_to_the_same_table(scene, full_run, tmp_path) ->
     assert third.resumed_after_frame is None and third.run["status"] == "complete"
 
 
+def test_rrd_every_thins_the_timeline_not_the_tracks(scene, full_run, tmp_path) -> None:
+    path, _ = scene
+    thinned = process(scene_options(path, tmp_path, rrd_every=2))
+    full = pq.read_table(full_run[0].out_dir / "tracks.parquet")
+    again = pq.read_table(thinned.out_dir / "tracks.parquet")
+    assert again.column("frame_index").to_pylist() == full.column("frame_index").to_pylist() == [0, 1, 3]
+    np.testing.assert_allclose(
+        np.asarray(_flat(again.column("joints3d").to_pylist())),
+        np.asarray(_flat(full.column("joints3d").to_pylist())),
+        atol=1e-6,
+    )
+    rows = rows_per_entity(thinned.out_dir / "run.rrd")
+    full_rows = rows_per_entity(full_run[0].out_dir / "run.rrd")
+    # frame sets 0, 2 and 4 are shown; of those only 0 has a body (2: nobody, 4: one view)
+    assert full_rows["/cam01/thumb"] == FRAMES and rows["/cam01/thumb"] == 3
+    assert full_rows["/world/bodies/person_0/mesh"] == 3 and rows["/world/bodies/person_0/mesh"] == 1
+    shown_losses = {e for e in rows if e.startswith("/tta/loss/")}
+    assert shown_losses == {"/tta/loss/person_0/frame_000000"}
+    assert thinned.run["rerun"]["every"] == 2 and full_run[0].run["rerun"]["every"] == 1
+    with pytest.raises(ConfigError, match="--rrd-every"):
+        scene_options(path, tmp_path, rrd_every=0)
+
+
 def test_config_file_and_flags(tmp_path) -> None:
     cfg = tmp_path / "run.toml"
     cfg.write_text('[process]\nsteps = 5\nbatch-frames = 3\ncameras = "cam01,cam02"\nrrd_images = "none"\n')

@@ -29,6 +29,7 @@ _NOT_RESULT = {
     "device",
     "batch_frames",
     "rrd_images",
+    "rrd_every",
     "config_file",
     "keep_parts",
     "fail_after_chunks",
@@ -63,6 +64,7 @@ class ProcessOptions:
     device: str = "auto"
     batch_frames: int = 32
     rrd_images: str = "thumb"
+    rrd_every: int = 1  # run.rrd shows every N-th frame set of the run (tracks keep them all)
     overwrite: bool = False
     quiet: bool = False
     keep_parts: bool = False
@@ -83,11 +85,17 @@ class ProcessOptions:
             raise ConfigError(f"--executor must be one of {', '.join(EXECUTORS)}, not {self.executor!r}")
         if self.worker_threads is not None and self.worker_threads < 1:
             raise ConfigError(f"--worker-threads must be at least 1, got {self.worker_threads}")
-        for name in ("every", "min_views", "batch_frames", "max_people", "workers"):
+        for name in ("every", "min_views", "batch_frames", "max_people", "workers", "rrd_every"):
             if int(getattr(self, name)) < 1:
                 raise ConfigError(f"--{name.replace('_', '-')} must be at least 1, got {getattr(self, name)}")
         if self.steps is not None and self.steps < 0:
             raise ConfigError(f"--steps must be >= 0, got {self.steps}")
+
+    def in_rrd(self, frame_index: int) -> bool:
+        """Whether run.rrd shows this frame set: every ``rrd_every``-th of those the run keeps
+        (``frame_index`` counts the window's frame sets, and ``--every N`` keeps its multiples of N).
+        A rule on the index alone, so chunks, resumes and workers all pick the same frame sets."""
+        return (frame_index // self.every) % self.rrd_every == 0
 
     @property
     def output_dir(self) -> Path:
