@@ -26,6 +26,13 @@ reproduces such biases in an unseen view, a body model cannot.
 ``--smooth-hz`` also scores each run's tracks after ``mvhmr-logs smooth`` (zero-lag Butterworth)
 at that cut-off, as ``smoothed_tracks_median_px``.
 
+Measured again on another 2-core machine (AMD EPYC, AVX2; 2026-12-18), where float rounding, and so the
+detections and the fits, differ a little: cam01 13.25 / 13.35, cam02 6.63 / 6.99, cam03 15.64 / 15.32,
+cam04 9.10 / 7.74 (mean gap +0.30 px); body joints 12.72 / 13.16, 6.14 / 6.43, 15.67 / 14.59, 7.28 / 6.95;
+smoothed (6 Hz) 12.70, 6.59, 15.77, 8.86; a track row for every frame set. Per joint, the shoulders
+(9.90 / 8.25, 11.39 / 9.69) and the right knee (10.73 / 9.05) trail most, the hips lead (11.19 / 12.35,
+10.82 / 12.92).
+
 Measured on that recording (all 100 frame sets, defaults, 2 CPU cores, 2026-12-17), median px,
 tracks / DLT of the other three, all 17 COCO joints: cam01 13.37 / 13.44, cam02 6.76 / 6.83,
 cam03 15.62 / 14.86, cam04 8.81 / 7.84 (mean gap +0.40 px); body joints only 13.20 / 12.70,
