@@ -146,6 +146,37 @@ def test_a_resumed_writer_rebuilds_run_rrd_from_the_parts_without_duplicates(tmp
     _entities_and_timelines(second.path)
 
 
+def test_one_stream_writes_every_part_and_each_part_holds_its_own_chunk(tmp_path, monkeypatch) -> None:
+    # a new rerun stream per chunk kept memory for each (growth without bound over a long run)
+    made: list[object] = []
+    stream_class = rr.RecordingStream
+
+    def counting(*args, **kwargs):
+        made.append(stream_class(*args, **kwargs))
+        return made[-1]
+
+    monkeypatch.setattr(rr, "RecordingStream", counting)
+    cams = {"cam01": _camera("cam01", 0.0)}
+    writer = RrdWriter(
+        tmp_path, cameras=cams, joint_names=JOINTS, faces=None, images="none", recording_id="test-rec"
+    )
+    writer.write_header()
+    rng = np.random.default_rng(0)
+    for chunk in range(3):
+        stamp = 1_700_000_000_000_000_000 + chunk * 16_666_667
+        writer.begin_chunk(chunk)
+        writer.log_frame(FrameVisual(chunk, stamp, bodies=[BodyVisual(0, "world", rng.normal(size=(17, 3)))]))
+        writer.log_losses(chunk, stamp, 0, {"kp": np.arange(5.0)})
+        writer.end_chunk()
+    assert len(made) == 1
+    for chunk in range(3):
+        part = rows_per_entity(tmp_path / "run.parts" / f"chunk-{chunk:09d}.rrd")
+        assert part["/world/bodies/person_0/joints"] == 1
+        assert {e for e in part if e.startswith("/tta/loss/")} == {f"/tta/loss/person_0/frame_{chunk:06d}"}
+    writer.finish()
+    assert rows_per_entity(writer.path)["/world/bodies/person_0/joints"] == 3
+
+
 def test_thumbnails_keep_the_aspect_and_map_to_themselves() -> None:
     image = np.random.default_rng(0).integers(0, 255, (960, 540, 3), dtype=np.uint8)
     thumb = thumbnail(image)

@@ -148,6 +148,10 @@ def main() -> None:
             "rss_after_first_quarter_mb": round(rss_q / 1e6, 1),
             "rss_max_mb": round(rss_end / 1e6, 1),
             "rss_ratio_max_over_first_quarter": round(rss_end / rss_q, 3),
+            "rss_at_each_quarter_mb": [
+                round(clock.marks[min(len(clock.marks) - 1, k * len(clock.marks) // 4)][2] / 1e6, 1)
+                for k in range(1, 5)
+            ],
             "run_rrd_kb_per_frameset": round((out / "run.rrd").stat().st_size / 1e3 / args.frames, 1),
             "tracks_kb_per_frameset": round((out / "tracks.parquet").stat().st_size / 1e3 / args.frames, 2),
         }

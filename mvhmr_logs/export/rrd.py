@@ -183,7 +183,8 @@ class RrdWriter:
         self.merge_while_writing = merge
         index = {n: i for i, n in enumerate(self.joint_names)}
         self.edges = [(index[a], index[b]) for a, b in COCO_EDGES if a in index and b in index]
-        self._rec: rr.RecordingStream | None = None
+        self._stream: rr.RecordingStream | None = None  # see _open
+        self._rec: rr.RecordingStream | None = None  # the stream while a chunk's part is open
         # chunk parts in run.rrd; None until this writer has built run.rrd itself (a run.rrd left
         # by an earlier process may lack parts, or hold a chunk it redid)
         self._merged_count: int | None = None
@@ -248,10 +249,17 @@ class RrdWriter:
 
     # ---- parts ----------------------------------------------------------------------------------
     def _open(self, part: Path) -> rr.RecordingStream:
+        """The writer's one recording stream, now saving to ``part``'s temporary name. One stream for
+        all parts: rerun-sdk 0.41 keeps memory for every stream made (we measured 20-40 % of what was
+        logged to it), which a new stream per chunk turned into growth without bound over a long run."""
         self.parts_dir.mkdir(parents=True, exist_ok=True)
-        rec = rr.RecordingStream(APPLICATION_ID, recording_id=self.recording_id, send_properties=False)
-        rec.save(str(part.with_suffix(".rrd.tmp")))
-        return rec
+        if self._stream is None:
+            self._stream = rr.RecordingStream(
+                APPLICATION_ID, recording_id=self.recording_id, send_properties=False
+            )
+        self._stream.reset_time()
+        self._stream.save(str(part.with_suffix(".rrd.tmp")))
+        return self._stream
 
     def _close(self, rec: rr.RecordingStream, part: Path) -> None:
         rec.flush()
