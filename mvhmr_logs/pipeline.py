@@ -332,8 +332,8 @@ class Pipeline:
         images: dict[int, dict[str, np.ndarray]],
         fused: dict[int, tuple[Any, int]],
     ) -> list[FrameVisual]:
-        """What run.rrd shows of the frame sets it shows (``--rrd-every``); ``fused`` maps a frame index
-        to (TTA result, its position)."""
+        """What run.rrd shows, per frame set it shows (``ProcessOptions.in_rrd``); ``fused`` maps a frame
+        index to (TTA result, its position)."""
         coco = 17
         out = []
         for fs in (fs for fs in framesets if self.options.in_rrd(fs.frame_index)):
