@@ -12,8 +12,8 @@ share of each chunk than in a default run, so a growth shows here first.
 
 Reported, from the progress calls ``process`` makes after every chunk: seconds per frame set over
 the first and the last quarter of the run and their ratio (1: the pace holds), the resident memory
-after the first quarter and at the end and their ratio (1: memory bounded), the wall time, and the
-output sizes per frame set. The last line printed is one JSON object with the figures.
+at the end of each quarter, and the largest over the first quarter's (1: memory bounded), the wall
+time, and the output sizes per frame set. The last line printed is one JSON object with the figures.
 """
 
 from __future__ import annotations
@@ -132,8 +132,9 @@ def main() -> None:
         result = process(options, progress=clock)
         wall = time.perf_counter() - t
         early, late = quarter_rates(clock.marks)
-        rss_q = clock.marks[max(1, len(clock.marks) // 4)][2]
-        rss_end = max(m[2] for m in clock.marks)
+        n = len(clock.marks)
+        rss_quarters = [clock.marks[min(n - 1, max(1, k * n // 4))][2] for k in range(1, 5)]
+        rss_max = max(m[2] for m in clock.marks)
         out = result.out_dir
         figures = {
             "frames": args.frames,
@@ -145,13 +146,9 @@ def main() -> None:
             "s_per_frameset_first_quarter": round(early, 4),
             "s_per_frameset_last_quarter": round(late, 4),
             "pace_ratio_last_over_first": round(late / early, 3),
-            "rss_after_first_quarter_mb": round(rss_q / 1e6, 1),
-            "rss_max_mb": round(rss_end / 1e6, 1),
-            "rss_ratio_max_over_first_quarter": round(rss_end / rss_q, 3),
-            "rss_at_each_quarter_mb": [
-                round(clock.marks[min(len(clock.marks) - 1, k * len(clock.marks) // 4)][2] / 1e6, 1)
-                for k in range(1, 5)
-            ],
+            "rss_at_each_quarter_mb": [round(b / 1e6, 1) for b in rss_quarters],
+            "rss_max_mb": round(rss_max / 1e6, 1),
+            "rss_ratio_max_over_first_quarter": round(rss_max / rss_quarters[0], 3),
             "run_rrd_kb_per_frameset": round((out / "run.rrd").stat().st_size / 1e3 / args.frames, 1),
             "tracks_kb_per_frameset": round((out / "tracks.parquet").stat().st_size / 1e3 / args.frames, 2),
         }
