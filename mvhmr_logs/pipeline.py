@@ -336,7 +336,9 @@ class Pipeline:
         index to (TTA result, its position)."""
         coco = 17
         out = []
-        for fs in (fs for fs in framesets if self.options.in_rrd(fs.frame_index)):
+        for fs in framesets:
+            if not self.options.in_rrd(fs.frame_index):
+                continue
             det = detections[fs.frame_index]
             detected = {
                 c: np.asarray(p.keypoints) for c in fs.camera_names if (p := det.subject(c)) is not None
