@@ -90,7 +90,9 @@ def process_cmd(
     detector: str = typer.Option(None, "--detector", help="blazepose (default) | synthpose | log."),
     detector_weights: str = typer.Option(None, "--detector-weights", help="SynthPose checkpoint folder."),
     models_dir: str = typer.Option(None, "--models-dir", help="Folder with the BlazePose model files."),
-    max_people: int = typer.Option(None, "--max-people", help="Persons per view (default 1)."),
+    max_people: int = typer.Option(
+        None, "--max-people", help="People to track, each under its own person id (calibrated; default 1)."
+    ),
     body_model: str = typer.Option(None, "--body-model", help="anny (default) | smpl."),
     smpl_model: str = typer.Option(None, "--smpl-model", help="Your SMPL model file."),
     device: str = typer.Option(None, "--device", help="auto (default: CUDA when available) | cpu | cuda."),

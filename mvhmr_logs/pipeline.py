@@ -1,5 +1,9 @@
 """``mvhmr-logs process``: stream FrameSets through detect → subject selection → backbone → TTA → export.
 
+With ``--max-people N`` > 1 (calibrated runs) up to N people are tracked under
+their own person ids (detect/people.py); each person in each frame set is one
+row of the backbone's and the TTA's batch.
+
 Frame sets are processed in chunks of ``batch_frames`` (memory bounded whatever
 the recording length); each finished chunk is written to tracks.parquet,
 traces.parquet and run.rrd before the next starts, so an interrupted run keeps
@@ -43,6 +47,7 @@ MIN_CONFIDENT_KEYPOINTS = 6  # a view "sees" the subject with at least this many
 
 LANDMARKS_FILE = "landmarks.json"  # the run's landmark self-calibration, reused on resume
 LOCK_FILE = ".lock"  # held by the process that owns the run
+PEOPLE_KEY = "people"  # a chunk record's people tracker state (--max-people > 1)
 LANDMARK_MIN_STEPS = 100  # TTA steps of the fit the calibration learns from, whatever --steps says
 
 
@@ -99,6 +104,16 @@ def _sees_subject(det: Any) -> bool:
     return int((conf >= MIN_KEYPOINT_CONFIDENCE).sum()) >= MIN_CONFIDENT_KEYPOINTS
 
 
+@dataclass(frozen=True)
+class _Item:
+    """One person in one frame set, one row of the backbone's and the TTA's batch: ``detections``
+    hold that person alone (first) in each view that sees them."""
+
+    frameset: FrameSet
+    detections: Detections
+    person_id: int
+
+
 class Pipeline:
     """The stages of one run, built once; ``process_chunk`` turns frame sets into rows and visuals."""
 
@@ -122,33 +137,55 @@ class Pipeline:
         self.backbone = backbone
         self.tta_config = tta_config
         self._selector: Any = None
+        self._people_state: dict[str, Any] | None = None  # restored on resume, taken up by the tracker
 
-    def select(self, frameset: FrameSet, detections: Detections) -> Detections:
-        """Subject selection across views and time, and left/right swap fixing (the detect room's)."""
+    def select(self, frameset: FrameSet, detections: Detections) -> dict[int, Detections]:
+        """Person id → that person's detections (first in each view that sees them): subject selection
+        across views and time and left/right swap fixing (the detect room's); with ``max_people`` > 1
+        every person tracked (detect/people.py), else the one subject, id 0."""
         if self._selector is None:
             from mvhmr_logs.body.keypoints import get_layout
+            from mvhmr_logs.detect.people import PeopleTracker
             from mvhmr_logs.detect.selection import SubjectSelector
 
             layout = next((p[0].layout for p in detections.per_camera.values() if p), None)
             if layout is None:
-                return detections
-            self._selector = SubjectSelector(get_layout(layout).names)
-        return self._selector.update(detections, self.cameras)
+                return {} if self.options.max_people > 1 else {0: detections}
+            names = get_layout(layout).names
+            if self.options.max_people > 1:
+                self._selector = PeopleTracker(names, self.options.max_people)
+                if self._people_state is not None:
+                    self._selector.restore(self._people_state)
+            else:
+                self._selector = SubjectSelector(names)
+        if self.options.max_people > 1:
+            return self._selector.update(detections, self.cameras)
+        return {0: self._selector.update(detections, self.cameras)}
+
+    def people_state(self) -> dict[str, Any] | None:
+        """The people tracker's state after the frame sets so far (``max_people`` > 1), for a resume."""
+        if self.options.max_people == 1:
+            return None
+        return self._selector.state() if self._selector is not None else self._people_state
+
+    def restore_people(self, state: dict[str, Any] | None) -> None:
+        """Go on tracking the people of ``state`` (``people_state`` of the last finished chunk)."""
+        self._selector, self._people_state = None, state
 
     def process_chunk(
         self, framesets: Sequence[FrameSet], stats: RunStats, timer: _Timer, want_images: bool
     ) -> tuple[list[BodyTrackRow], list[TraceRows], list[FrameVisual], Any]:
         """Rows, loss traces and visuals of one chunk (frames with no usable subject give nothing)."""
-        kept_fs, kept_det, all_det, images = self._detect(framesets, stats, timer, want_images)
+        items, all_det, images = self._detect(framesets, stats, timer, want_images)
         rows: list[BodyTrackRow] = []
         traces: list[TraceRows] = []
-        results = self._estimate_and_fuse(kept_fs, kept_det, stats, timer) if kept_fs else []
-        fused: dict[int, tuple[Any, int]] = {}
+        results = self._estimate_and_fuse(items, stats, timer) if items else []
+        fused: dict[tuple[int, int], tuple[Any, int]] = {}
         for group, result in results:
             group_rows, group_traces = self._rows(group, result, stats)
             rows += group_rows
             traces += group_traces
-            fused.update({int(result.frame_indices[f]): (result, f) for f in range(result.num_frames)})
+            fused.update({(it.frameset.frame_index, it.person_id): (result, f) for f, it in enumerate(group)})
         visuals = self._visuals(framesets, all_det, images, fused)
         return rows, traces, visuals, (results[0][1] if results else None)
 
@@ -164,16 +201,16 @@ class Pipeline:
         )
 
         scratch = RunStats()
-        kept_fs, kept_det, _, _ = self._detect(framesets, scratch, timer, want_images=False)
-        self._selector = None  # the run's own subject tracking starts afresh
+        items, _, _ = self._detect(framesets, scratch, timer, want_images=False)
+        self.restore_people(None)  # the run's own subject tracking starts afresh
         # an unconverged first fit would teach its own errors as landmark offsets
         fit = self.tta_config.with_overrides(steps=max(self.tta_config.steps, LANDMARK_MIN_STEPS))
-        results = self._estimate_and_fuse(kept_fs, kept_det, scratch, timer, fit) if kept_fs else []
+        results = self._estimate_and_fuse(items, scratch, timer, fit) if items else []
         if not results:
             return None
-        result = max((r for _, r in results), key=lambda r: r.num_frames)  # one, unless frames failed
-        by_index = {d.frame_index: d for d in kept_det}
-        dets = [by_index[int(i)] for i in result.frame_indices]
+        # one group, unless frames failed; with several people, every person's frames teach
+        group, result = max(results, key=lambda gr: gr[1].num_frames)
+        dets = [it.detections for it in group]
         layout = next((p.layout for d in dets for c in d.per_camera if (p := d.subject(c))), None)
         if layout is None or layout not in self.body_model.layouts():
             return None
@@ -198,78 +235,73 @@ class Pipeline:
 
     def _detect(
         self, framesets: Sequence[FrameSet], stats: RunStats, timer: _Timer, want_images: bool
-    ) -> tuple[list[FrameSet], list[Detections], dict[int, Detections], dict[int, dict[str, np.ndarray]]]:
-        """Detection and subject selection; the frame sets (and their detections) seen in enough views,
-        every frame set's detections and, with ``want_images``, its images as run.rrd will log them
-        (thumbnails with ``--rrd-images thumb``). Only those are held for the chunk: the frame sets
-        handed on keep their lazy images, so a chunk never holds its full decoded frames."""
-        kept_fs: list[FrameSet] = []
-        kept_det: list[Detections] = []
+    ) -> tuple[list[_Item], dict[int, dict[int, Detections]], dict[int, dict[str, np.ndarray]]]:
+        """Detection and subject selection: each person seen in enough views in each frame set (frame
+        order, then person id), every frame set's people (id → detections) and, with ``want_images``,
+        its images as run.rrd will log them (thumbnails with ``--rrd-images thumb``). Only those are
+        held for the chunk: the frame sets handed on keep their lazy images, so a chunk never holds
+        its full decoded frames."""
+        items: list[_Item] = []
         images: dict[int, dict[str, np.ndarray]] = {}
-        all_det: dict[int, Detections] = {}
+        all_det: dict[int, dict[int, Detections]] = {}
         keep = thumbnail if self.options.rrd_images == "thumb" else (lambda image: image)
         for source in framesets:
             fs, decoded = source, {}
             if want_images:  # decode once, for the detector and for run.rrd
                 fs = _caching_images(source, decoded)
             with timer("detect"):
-                det = self.detector.detect(fs)
-                det = self.select(fs, det)
-            all_det[fs.frame_index] = det
+                people = self.select(fs, self.detector.detect(fs))
+            all_det[fs.frame_index] = people
             if want_images and self.options.in_rrd(fs.frame_index):
                 images[fs.frame_index] = {c: keep(fs.images[c].decode()) for c in fs.images}
-            seen = [c for c in fs.camera_names if _sees_subject(det.subject(c))]
-            if not seen:
+            usable, anyone = [], False
+            for person_id, det in people.items():
+                seen = [c for c in fs.camera_names if _sees_subject(det.subject(c))]
+                anyone |= bool(seen)
+                if len(seen) >= self.options.min_views:
+                    # only the views that see the person go on
+                    per_camera = {c: (det.per_camera[c] if c in seen else ()) for c in det.per_camera}
+                    usable.append(_Item(source, Detections(det.frame_index, per_camera), person_id))
+            if not anyone:
                 stats.skip("no person detected")
-                continue
-            if len(seen) < self.options.min_views:
+            elif not usable:
                 stats.skip(f"subject seen in fewer than {self.options.min_views} views")
-                continue
-            # only the views that see the subject go on
-            per_camera = {c: (det.per_camera[c] if c in seen else ()) for c in det.per_camera}
-            kept_fs.append(source)
-            kept_det.append(Detections(frame_index=det.frame_index, per_camera=per_camera))
-        return kept_fs, kept_det, all_det, images
+            items += usable
+        return items, all_det, images
 
     def _estimate_and_fuse(
         self,
-        framesets: list[FrameSet],
-        detections: list[Detections],
+        items: list[_Item],
         stats: RunStats,
         timer: _Timer,
         config: TTAConfig | None = None,
-    ) -> list[tuple[list[FrameSet], Any]]:
-        """Backbone + TTA on the whole chunk; if a frame makes that fail (a user-level input problem),
-        frame by frame, skipping (and counting) the frames that fail."""
+    ) -> list[tuple[list[_Item], Any]]:
+        """Backbone + TTA on the whole chunk, a TTA result row per item (in order); if an item makes
+        that fail (a user-level input problem), item by item, skipping (and counting) those that fail."""
         try:
             with timer("backbone"):
-                estimates = self.backbone.estimate_batch(framesets, detections)
+                estimates = self.backbone.estimate_batch(
+                    [it.frameset for it in items], [it.detections for it in items]
+                )
             with timer("tta"):
-                return [(framesets, self._fuse(framesets, detections, estimates, config or self.tta_config))]
+                return [(items, self._fuse(items, estimates, config or self.tta_config))]
         except InputError:
-            if len(framesets) == 1:
+            if len(items) == 1:
                 raise
         out = []
-        for fs, det in zip(framesets, detections, strict=True):
+        for item in items:
             try:
-                out += self._estimate_and_fuse([fs], [det], stats, timer, config)
+                out += self._estimate_and_fuse([item], stats, timer, config)
             except InputError as error:
                 stats.skip(f"estimate failed: {str(error)[:120]}")
         return out
 
-    def _fuse(
-        self,
-        framesets: Sequence[FrameSet],
-        detections: Sequence[Detections],
-        estimates: Sequence[Sequence[Any]],
-        config: TTAConfig,
-    ) -> Any:
+    def _fuse(self, items: Sequence[_Item], estimates: Sequence[Sequence[Any]], config: TTAConfig) -> Any:
         from mvhmr_logs.tta import run_tta
         from mvhmr_logs.tta.batch import build_batch
 
-        frames = [
-            (fs.cameras, det, est) for fs, det, est in zip(framesets, detections, estimates, strict=True)
-        ]
+        frames = [(it.frameset.cameras, it.detections, est) for it, est in zip(items, estimates, strict=True)]
+        # each item holds its person first in every view: the backbone numbered them 0
         batch = build_batch(
             frames, self.body_model, view_names=sorted(self.cameras), person_id=0, device=self.device
         )
@@ -287,15 +319,15 @@ class Pipeline:
         )
 
     def _rows(
-        self, framesets: Sequence[FrameSet], result: Any, stats: RunStats
+        self, items: Sequence[_Item], result: Any, stats: RunStats
     ) -> tuple[list[BodyTrackRow], list[TraceRows]]:
+        """A track row and a loss trace per item; ``result`` row f is ``items[f]``."""
         import roma
 
         rows, traces = [], []
-        by_index = {fs.frame_index: fs for fs in framesets}
-        for f in range(result.num_frames):
-            frame_index = int(result.frame_indices[f])
-            fs = by_index[frame_index]
+        for f, item in enumerate(items):
+            frame_index, fs = int(result.frame_indices[f]), item.frameset
+            assert frame_index == fs.frame_index, "TTA results keep their batch's order"
             go = roma.rotmat_to_rotvec(torch.as_tensor(result.global_orient[f], dtype=torch.float64)).numpy()
             bp = roma.rotmat_to_rotvec(torch.as_tensor(result.body_pose[f], dtype=torch.float64)).numpy()
             views = result.views_used(f)
@@ -303,7 +335,7 @@ class Pipeline:
                 BodyTrackRow(
                     frame_index=frame_index,
                     timestamp_ns=int(fs.timestamp_ns),
-                    person_id=0,
+                    person_id=item.person_id,
                     body_model=result.body_model,
                     frame_of_reference=result.frame_of_reference[f],
                     global_orient=go,
@@ -319,7 +351,7 @@ class Pipeline:
             )
             losses = {name: result.traces[f, :, k] for k, name in enumerate(result.term_names)}
             losses["total"] = result.traces[f].sum(axis=1)
-            traces.append(TraceRows(frame_index, 0, losses))
+            traces.append(TraceRows(frame_index, item.person_id, losses))
             for v, cam in enumerate(result.view_names):
                 if result.view_mask[f, v]:
                     stats.add_view_error(cam, float(result.reprojection_error_px[f, v]))
@@ -328,27 +360,33 @@ class Pipeline:
     def _visuals(
         self,
         framesets: Sequence[FrameSet],
-        detections: dict[int, Detections],
+        detections: dict[int, dict[int, Detections]],
         images: dict[int, dict[str, np.ndarray]],
-        fused: dict[int, tuple[Any, int]],
+        fused: dict[tuple[int, int], tuple[Any, int]],
     ) -> list[FrameVisual]:
-        """What run.rrd shows, per frame set it shows (``ProcessOptions.in_rrd``); ``fused`` maps a frame
-        index to (TTA result, its position)."""
+        """What run.rrd shows, per frame set it shows (``ProcessOptions.in_rrd``); ``fused`` maps a
+        (frame index, person id) to (TTA result, its position). 2D keypoints: (persons, K, ·) per view."""
         coco = 17
         out = []
         for fs in framesets:
             if not self.options.in_rrd(fs.frame_index):
                 continue
-            det = detections[fs.frame_index]
-            detected = {
-                c: np.asarray(p.keypoints) for c in fs.camera_names if (p := det.subject(c)) is not None
-            }
-            fitted, bodies = {}, []
-            if fs.frame_index in fused:
-                result, f = fused[fs.frame_index]
-                ref = result.frame_of_reference[f]
-                fitted = reproject_all(self.cameras, result.joints3d[f][:coco], ref)
-                bodies = [BodyVisual(0, ref, result.joints3d[f], result.vertices[f])]
+            people = detections[fs.frame_index]
+            detected_by_view: dict[str, list[np.ndarray]] = {}
+            fitted_by_view: dict[str, list[np.ndarray]] = {}
+            bodies = []
+            for person_id, det in people.items():
+                for c in fs.camera_names:
+                    if (p := det.subject(c)) is not None:
+                        detected_by_view.setdefault(c, []).append(np.asarray(p.keypoints))
+                if (fs.frame_index, person_id) in fused:
+                    result, f = fused[fs.frame_index, person_id]
+                    ref = result.frame_of_reference[f]
+                    for c, uv in reproject_all(self.cameras, result.joints3d[f][:coco], ref).items():
+                        fitted_by_view.setdefault(c, []).append(uv)
+                    bodies.append(BodyVisual(person_id, ref, result.joints3d[f], result.vertices[f]))
+            detected = {c: np.stack(v) for c, v in detected_by_view.items()}
+            fitted = {c: np.stack(v) for c, v in fitted_by_view.items()}
             out.append(
                 FrameVisual(
                     frame_index=fs.frame_index,
@@ -463,6 +501,11 @@ def _open_run(options: ProcessOptions, owner: bool) -> _Run:
         raise InputError(f"{options.input}: no cameras found")
     device = resolve_device(options.device)
     mode = resolve_mode(options.mode, dict(rec.cameras))
+    if options.max_people > 1 and mode != "calibrated":
+        raise ConfigError(
+            f"--max-people {options.max_people}: telling people apart across views needs calibrated "
+            f"cameras, and {options.input} runs calibration-free; use --max-people 1"
+        )
     cameras = dict(rec.cameras)
     if mode == "calibration-free":  # nothing of ours may use extrinsics then
         cameras = {
@@ -516,10 +559,11 @@ def _run_chunk(run: _Run, chunk: Sequence[FrameSet], index: int, ingest_s: float
     fused_rows = len(rows)
     with ctimer("export"):
         rows, traces = finite_rows(rows, traces, run.tracks.nan_report)
-        finite = {r.frame_index for r in rows}
+        finite = {(r.frame_index, r.person_id) for r in rows}
         run.rrd.begin_chunk(chunk[0].frame_index)
         for visual in visuals:
-            if visual.bodies and visual.frame_index not in finite:
+            # a dropped (non-finite) fit hides that frame set's fits, every person's
+            if any((visual.frame_index, b.person_id) not in finite for b in visual.bodies):
                 visual.bodies, visual.fitted = (), {}
             run.rrd.log_frame(visual)
         stamps = {v.frame_index: v.timestamp_ns for v in visuals}
@@ -530,11 +574,15 @@ def _run_chunk(run: _Run, chunk: Sequence[FrameSet], index: int, ingest_s: float
     dropped = fused_rows - len(rows)
     if dropped:
         stats.skip("non-finite result (dropped)", dropped)
-    stats.rows = stats.framesets_used = len(rows)
+    stats.rows = len(rows)
+    stats.framesets_used = len({r.frame_index for r in rows})
     stats.timings_s["total"] += time.perf_counter() - t_chunk
-    run.tracks.write_chunk(
-        ChunkRecord(index, chunk[0].frame_index, chunk[-1].frame_index, stats.to_json()), rows, traces
-    )
+    info = stats.to_json()
+    people = run.stages.people_state()
+    if people is not None:  # where a resume picks the people up again
+        info[PEOPLE_KEY] = people
+    record = ChunkRecord(index, chunk[0].frame_index, chunk[-1].frame_index, info)
+    run.tracks.write_chunk(record, rows, traces)
     return stats
 
 
@@ -625,6 +673,8 @@ def _process_locked(options: ProcessOptions, progress: Any, t0: float) -> Proces
         progress.start(total if isinstance(total, int) else None, done=totals.framesets_read)
 
     landmarks = _landmarks(run.stages, options, run.ingest, total, out / LANDMARKS_FILE, bool(finished), say)
+    if finished and run.stages is not None:
+        run.stages.restore_people(max(finished, key=lambda c: c.last_frame).info.get(PEOPLE_KEY))
     plan = plan_chunks(rec.frame_indices(), options.batch_frames, finished)
 
     def status(state: str, stats: RunStats) -> dict[str, Any]:

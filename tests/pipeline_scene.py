@@ -5,6 +5,8 @@ calibrated ring cameras, images of plain noise (no person a detector could
 find: the keypoints come from the log's annotations, ``--detector log``), and
 ``blazepose33`` annotations projected from the body. Frame ``NO_PERSON`` has no
 annotation in any camera; in frame ``ONE_VIEW`` only one camera sees the body.
+With ``people=2`` a second body walks the other way ``SECOND_Y_M`` beside the
+first, annotated first in every other camera (which is which must be worked out).
 """
 
 from __future__ import annotations
@@ -28,6 +30,7 @@ FRAME_NS = 33_333_333
 FRAMES = 5
 NO_PERSON, ONE_VIEW = 2, 4
 LAYOUT = "blazepose33"
+SECOND_Y_M = -0.9  # where the second person walks (world y, metres)
 STEPS = 8  # TTA steps of the test runs: enough to fit the noise-free keypoints, seconds per run
 
 
@@ -64,19 +67,21 @@ def _rot(aa: np.ndarray) -> torch.Tensor:
 
 
 def body_keypoints(
-    body: BodyModel, frame: int, layouts: tuple[str, ...] = (LAYOUT, "coco17")
+    body: BodyModel, frame: int, layouts: tuple[str, ...] = (LAYOUT, "coco17"), person: int = 0
 ) -> dict[str, np.ndarray]:
-    """World keypoints (K, 3) of the scene's body at ``frame``, per layout."""
-    rng = np.random.default_rng(100 + frame)
+    """World keypoints (K, 3) of the scene's body ``person`` (0 or 1) at ``frame``, per layout."""
+    rng = np.random.default_rng(100 + frame + 1000 * person)
     up = _rot(np.array([np.pi / 2, 0.0, 0.0]))  # body y-up → world z-up
-    go = _rot(np.array([0.0, 0.0, 0.3 + 0.05 * frame])) @ up
+    heading = 0.3 + 0.05 * frame if person == 0 else np.pi - 0.2 - 0.04 * frame
+    go = _rot(np.array([0.0, 0.0, heading])) @ up
     bp = torch.stack([_rot(rng.normal(0, 0.08, 3)) for _ in range(body.num_body_joints)])
     shape = torch.zeros(body.shape_dim)
     with torch.no_grad():
         rest = body(go[None], bp[None], shape[None], torch.zeros(1, 3), layouts=layouts, vertex_ids=())
         kp0 = rest.keypoints[layouts[0]][0]
         # feet on the floor, root above (0.03 f, 0)
-        transl = torch.tensor([0.03 * frame, 0.0, 0.0]) - torch.tensor(
+        start = [0.03 * frame, 0.0, 0.0] if person == 0 else [0.1 - 0.04 * frame, SECOND_Y_M, 0.0]
+        transl = torch.tensor(start) - torch.tensor(
             [float(rest.joints[0, 0, 0]), float(rest.joints[0, 0, 1]), float(kp0[:, 2].min())]
         )
         out = body(go[None], bp[None], shape[None], transl[None], layouts=layouts, vertex_ids=())
@@ -95,22 +100,26 @@ def write_scene(
     seed: int = 0,
     frames: int = FRAMES,
     moved: dict[str, np.ndarray] | None = None,
+    people: int = 1,
 ) -> dict:
-    """Write the recording; returns ground truth: cameras and per-frame world coco17 keypoints.
+    """Write the recording; returns ground truth: cameras and per-frame world coco17 keypoints
+    (``coco17``, the first person's; ``people_coco17[p]``, person p's).
 
     ``moved``: point name → a world offset (m) the "detector" adds to that point in every frame (a
     detector that defines the point differently from the body model)."""
     rng = np.random.default_rng(seed)
     cams = ring_cameras()
-    truth = {"cameras": cams, "coco17": {}}
+    truth = {"cameras": cams, "coco17": {}, "people_coco17": [{} for _ in range(people)]}
     with FoxgloveMcapWriter(path) as writer:
         writer.write_camera_extrinsics(list(cams.values()), T0_NS - 5_000_000)
         writer.write_metadata("dataset", {"name": "mvhmr-logs synthetic test scene"})
         for f in range(frames):
-            kps = body_keypoints(body, f)
-            truth["coco17"][f] = kps["coco17"]
-            for name, offset in (moved or {}).items():
-                kps[LAYOUT][get_layout(LAYOUT).index(name)] += offset
+            everyone = [body_keypoints(body, f, person=p) for p in range(people)]
+            for p, kps in enumerate(everyone):
+                truth["people_coco17"][p][f] = kps["coco17"]
+                for name, offset in (moved or {}).items():
+                    kps[LAYOUT][get_layout(LAYOUT).index(name)] += offset
+            truth["coco17"][f] = everyone[0]["coco17"]
             for i, (name, cam) in enumerate(cams.items()):
                 t = T0_NS + f * FRAME_NS + int(rng.integers(-1_000_000, 1_000_000))
                 image = rng.integers(60, 120, (HEIGHT, WIDTH, 3), dtype=np.uint8)
@@ -118,7 +127,10 @@ def write_scene(
                 writer.write_image(name, image, t)
                 if f == NO_PERSON or (f == ONE_VIEW and i > 0):
                     continue
-                uv = project(cam, kps[LAYOUT]) + rng.normal(0, 0.5, (len(kps[LAYOUT]), 2))
-                conf = np.full((len(uv), 1), 0.95)
-                writer.write_annotations(name, np.concatenate([uv, conf], axis=1), t, layout=LAYOUT)
+                annotated = []
+                for kps in everyone:
+                    uv = project(cam, kps[LAYOUT]) + rng.normal(0, 0.5, (len(kps[LAYOUT]), 2))
+                    annotated.append(np.concatenate([uv, np.full((len(uv), 1), 0.95)], axis=1))
+                order = annotated[::-1] if i % 2 else annotated
+                writer.write_annotations(name, np.stack(order) if people > 1 else order[0], t, layout=LAYOUT)
     return truth

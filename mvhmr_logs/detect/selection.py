@@ -215,12 +215,15 @@ class SubjectSelector:
     """
 
     def __init__(self, names: Sequence[str], config: SelectionConfig = SelectionConfig(), *,
-                 fix_swaps: bool = True) -> None:
+                 fix_swaps: bool = True, reacquire: bool = True) -> None:
         self.names = tuple(names)
         self.flip = flip_permutation(self.names)
         self.parts = part_flips(self.names)
         self.config = config
         self.fix_swaps = fix_swaps
+        # False: while its 3D subject is recent, never fall back to whoever the views agree on
+        # (several selectors share a frame: a newcomer is another selector's, not this one's)
+        self.reacquire = reacquire
         self.stats = SelectionStats()
         self.reset()
 
@@ -230,6 +233,21 @@ class SubjectSelector:
         self._points3d_frame = -(10**9)
 
     # -- public ---------------------------------------------------------------
+
+    @property
+    def subject_points3d(self) -> np.ndarray | None:
+        """The subject's last triangulated keypoints (K, 3), world metres, NaN where unseen; or None."""
+        return self._points3d
+
+    @property
+    def subject_frame(self) -> int:
+        """The frame index of ``subject_points3d`` (far in the past when there is none)."""
+        return self._points3d_frame
+
+    def seed(self, points3d: np.ndarray, frame: int) -> None:
+        """Follow the subject whose keypoints (K, 3, world metres, NaN: unknown) were these at ``frame``."""
+        self._points3d = np.asarray(points3d, dtype=np.float64).copy()
+        self._points3d_frame = int(frame)
 
     def update(self, detections: Detections, cameras: Mapping[str, CameraModel]) -> Detections:
         """Subject first in every view where it is found; others after it; no persons elsewhere."""
@@ -266,7 +284,7 @@ class SubjectSelector:
             if subject is None:
                 out[camera] = ()
             else:
-                out[camera] = (subject, *[p for p in persons if not _same(p, subject)])
+                out[camera] = (subject, *[p for p in persons if not same_detection(p, subject)])
         return Detections(frame_index=frame, per_camera=out)
 
     # -- calibrated -----------------------------------------------------------
@@ -278,7 +296,8 @@ class SubjectSelector:
         candidates = {v: list(detections.per_camera[v]) for v in views}
         age = frame - self._points3d_frame
         picks: dict[str, PersonDetection] = {}
-        if self._points3d is not None and age <= cfg.max_lost_frames:
+        recent = self._points3d is not None and age <= cfg.max_lost_frames
+        if recent:
             gate = cfg.track_gate_rel + cfg.gate_growth_rel * max(age - 1, 0)
             for v in views:
                 best = None
@@ -290,7 +309,7 @@ class SubjectSelector:
                         best = (err, person)
                 if best is not None:
                     picks[v] = best[1]
-        if len(picks) < 2:
+        if len(picks) < 2 and (self.reacquire or not recent):
             picks = self._select_by_agreement(candidates, geo)
         if not picks:
             return {}
@@ -647,5 +666,6 @@ def _keypoint_distance_rel(keypoints: np.ndarray, memory: _ViewMemory, min_conf:
     return float(np.median(d)) / max(memory.box_height, 1.0)
 
 
-def _same(a: PersonDetection, b: PersonDetection) -> bool:
+def same_detection(a: PersonDetection, b: PersonDetection) -> bool:
+    """Whether ``b`` is ``a``, or ``a`` relabelled (mirrored sides keep the box and track id)."""
     return a.track_id == b.track_id and np.allclose(a.bbox_xyxy, b.bbox_xyxy)

@@ -90,6 +90,11 @@ class ProcessOptions:
                 raise ConfigError(f"--{name.replace('_', '-')} must be at least 1, got {getattr(self, name)}")
         if self.steps is not None and self.steps < 0:
             raise ConfigError(f"--steps must be >= 0, got {self.steps}")
+        if self.max_people > 1 and self.workers > 1:
+            raise ConfigError(
+                f"--max-people {self.max_people} runs in one process (person ids follow people through "
+                "time, chunk after chunk); drop --workers"
+            )
 
     def in_rrd(self, frame_index: int) -> bool:
         """Whether run.rrd shows this frame set: every ``rrd_every``-th of those the run keeps

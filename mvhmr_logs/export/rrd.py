@@ -100,9 +100,9 @@ class BodyVisual:
 class FrameVisual:
     """What one frame set shows. Keypoint arrays are pixels of the original image.
 
-    ``detected[cam]`` (K, 3) x, y, confidence and ``fitted[cam]`` (N, 2) are the
-    subject's (person 0); ``images[cam]`` HxWx3 uint8 RGB (only used when images
-    are logged).
+    ``detected[cam]`` (K, 3) x, y, confidence and ``fitted[cam]`` (N, 2) are one
+    person's, or (P, K, 3) and (P, N, 2) those of P people; ``images[cam]`` HxWx3
+    uint8 RGB (only used when images are logged).
     """
 
     frame_index: int
@@ -444,13 +444,14 @@ class RrdWriter:
     def _log_overlays(
         self, root: str, scale: float, detected: np.ndarray | None, fitted: np.ndarray | None
     ) -> None:
-        """Detected (x, y, conf) and fitted (x, y) keypoints, original-image pixels scaled by ``scale``.
+        """Detected (x, y, conf) and fitted (x, y) keypoints, original-image pixels scaled by ``scale``;
+        one person's ((K, ·)) or several people's ((P, K, ·)), all people in one entity each.
 
         Explicit draw orders: with ties the viewer may paint the image over the overlays.
         """
         rec = self._rec
         if detected is not None and len(detected):
-            det = np.asarray(detected, dtype=np.float64)
+            det = np.asarray(detected, dtype=np.float64).reshape(-1, 3)
             alpha = [int(55 + 200 * float(np.clip(c, 0, 1))) for c in np.nan_to_num(det[:, 2])]
             rec.log(
                 f"{root}/keypoints/detected",
@@ -464,16 +465,20 @@ class RrdWriter:
         else:
             rec.log(f"{root}/keypoints/detected", rr.Clear(recursive=False))
         if fitted is not None and len(fitted):
-            pts = (np.asarray(fitted, dtype=np.float64)[:, :2] + 0.5) * scale - 0.5
+            people = np.asarray(fitted, dtype=np.float64)
+            people = (people[None] if people.ndim == 2 else people)[..., :2]
+            pts = (people + 0.5) * scale - 0.5  # (P, N, 2)
             rec.log(
                 f"{root}/keypoints/fitted",
-                rr.Points2D(pts, radii=rr.Radius.ui_points(3.0), colors=FITTED_COLOR, draw_order=42.0),
+                rr.Points2D(
+                    pts.reshape(-1, 2), radii=rr.Radius.ui_points(3.0), colors=FITTED_COLOR, draw_order=42.0
+                ),
             )
             if self.edges:
                 rec.log(
                     f"{root}/keypoints/fitted_skeleton",
                     rr.LineStrips2D(
-                        [pts[[a, b]] for a, b in self.edges],
+                        [person[[a, b]] for person in pts for a, b in self.edges],
                         colors=FITTED_COLOR,
                         radii=rr.Radius.ui_points(1.5),
                         draw_order=40.0,

@@ -1,0 +1,138 @@
+"""Follow several people across calibrated views and time, each under its own person id.
+
+``PeopleTracker`` keeps one ``SubjectSelector`` per tracked person. Per frame set:
+
+1. *The tracked.* In id order, each person's selector takes, in every view, the
+   detection that best matches the reprojection of that person's last 3D
+   keypoints (its gate, see ``SelectionConfig``), from the detections no lower
+   id has taken; it also undoes that person's left/right swaps. A tracked
+   person never takes someone the views merely agree on (``reacquire=False``),
+   so a newcomer is not mistaken for a person who stepped out of view.
+2. *Newcomers.* While fewer than ``max_people`` are tracked, the detections left
+   over are searched for a person that at least two calibrated views agree on
+   (two-view triangulation residual, as the single-subject selector's first
+   frame); such a person gets the next unused id.
+3. *The lost.* A person unseen in two views for more than ``max_lost_frames``
+   frame sets is dropped; if they come back, they come back under a new id.
+
+Ids are never reused within a run. ``state`` / ``restore`` carry the tracked
+people's last 3D keypoints over a resume, so a resumed run keeps its ids.
+Calibrated views only: without extrinsics nothing says which detection in one
+view is which in another.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numpy as np
+
+from mvhmr_logs.detect.selection import SelectionConfig, SubjectSelector, same_detection
+from mvhmr_logs.types import CameraModel, Detections, PersonDetection
+
+MIN_VIEWS_NEW = 2  # calibrated views that must agree on a newcomer
+
+
+class PeopleTracker:
+    """Up to ``max_people`` people over a sequence of ``Detections`` (call ``update`` in time order).
+
+    ``names``: the keypoint names of the detections' layout (for left/right pairing).
+    """
+
+    def __init__(
+        self, names: Sequence[str], max_people: int, config: SelectionConfig = SelectionConfig()
+    ) -> None:
+        if max_people < 1:
+            raise ValueError(f"max_people must be at least 1, got {max_people}")
+        self.names = tuple(names)
+        self.max_people = max_people
+        self.config = config
+        self._people: dict[int, SubjectSelector] = {}
+        self._next_id = 0
+
+    @property
+    def person_ids(self) -> list[int]:
+        """The ids of the people tracked now, ascending."""
+        return sorted(self._people)
+
+    def update(self, detections: Detections, cameras: Mapping[str, CameraModel]) -> dict[int, Detections]:
+        """Person id → that person's ``Detections`` (their detection alone in each view that sees them,
+        no persons elsewhere), for every person found in this frame set; ascending ids."""
+        frame = detections.frame_index
+        for pid in [
+            p for p, s in self._people.items() if frame - s.subject_frame > self.config.max_lost_frames
+        ]:
+            del self._people[pid]
+        pool = {c: list(ps) for c, ps in detections.per_camera.items()}
+        found: dict[int, Detections] = {}
+        for pid in sorted(self._people):
+            picks = self._take(self._people[pid], frame, pool, cameras)
+            if picks:
+                found[pid] = self._alone(detections, picks)
+        # every leftover person may seed a newcomer; one that no second view agrees on is passed over
+        while len(self._people) < self.max_people and _calibrated_views(pool, cameras) >= MIN_VIEWS_NEW:
+            selector = SubjectSelector(self.names, self.config, reacquire=False)
+            picks = self._take(selector, frame, pool, cameras)
+            if not picks:
+                break
+            if sum(c in cameras and cameras[c].has_extrinsics for c in picks) < MIN_VIEWS_NEW:
+                continue  # _take removed the lone pick from the pool: the next candidate's turn
+            pid, self._next_id = self._next_id, self._next_id + 1
+            self._people[pid] = selector
+            found[pid] = self._alone(detections, picks)
+        return dict(sorted(found.items()))
+
+    def state(self) -> dict[str, Any]:
+        """The tracked people's last 3D keypoints (world metres, null where unseen) and frame, and the
+        next id: JSON-ready, for ``restore``."""
+        people = []
+        for pid in sorted(self._people):
+            selector = self._people[pid]
+            points = selector.subject_points3d
+            if points is None:
+                continue
+            rows = [[None if not np.isfinite(x) else float(x) for x in p] for p in points]
+            people.append({"id": pid, "frame": selector.subject_frame, "points3d": rows})
+        return {"next_id": self._next_id, "people": people}
+
+    def restore(self, state: Mapping[str, Any]) -> None:
+        """Carry on from ``state`` (as ``state`` returned it): the same ids for the same people."""
+        self._people = {}
+        for person in state.get("people", ()):
+            points = np.array(
+                [[np.nan if x is None else x for x in p] for p in person["points3d"]], dtype=float
+            )
+            selector = SubjectSelector(self.names, self.config, reacquire=False)
+            selector.seed(points, int(person["frame"]))
+            self._people[int(person["id"])] = selector
+        self._next_id = max([int(state.get("next_id", 0)), *(p + 1 for p in self._people)])
+
+    # -- internals ------------------------------------------------------------
+
+    @staticmethod
+    def _take(
+        selector: SubjectSelector,
+        frame: int,
+        pool: dict[str, list[PersonDetection]],
+        cameras: Mapping[str, CameraModel],
+    ) -> dict[str, PersonDetection]:
+        """The selector's pick in each view from ``pool`` (which loses the picks)."""
+        chosen = selector.update(
+            Detections(frame_index=frame, per_camera={c: tuple(p) for c, p in pool.items()}), cameras
+        )
+        picks = {c: p for c in chosen.per_camera if (p := chosen.subject(c)) is not None}
+        for camera, person in picks.items():
+            pool[camera] = [q for q in pool[camera] if not same_detection(q, person)]
+        return picks
+
+    @staticmethod
+    def _alone(detections: Detections, picks: Mapping[str, PersonDetection]) -> Detections:
+        return Detections(
+            frame_index=detections.frame_index,
+            per_camera={c: ((picks[c],) if c in picks else ()) for c in detections.per_camera},
+        )
+
+
+def _calibrated_views(pool: Mapping[str, list[PersonDetection]], cameras: Mapping[str, CameraModel]) -> int:
+    return sum(bool(ps) and c in cameras and cameras[c].has_extrinsics for c, ps in pool.items())
