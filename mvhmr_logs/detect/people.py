@@ -60,9 +60,8 @@ class PeopleTracker:
         """Person id → that person's ``Detections`` (their detection alone in each view that sees them,
         no persons elsewhere), for every person found in this frame set; ascending ids."""
         frame = detections.frame_index
-        for pid in [
-            p for p, s in self._people.items() if frame - s.subject_frame > self.config.max_lost_frames
-        ]:
+        lost = self.config.max_lost_frames
+        for pid in [p for p, s in self._people.items() if frame - s.subject_frame > lost]:
             del self._people[pid]
         pool = {c: list(ps) for c, ps in detections.per_camera.items()}
         found: dict[int, Detections] = {}

@@ -1,0 +1,111 @@
+"""End to end with two people (``--max-people 2``): a row per person and frame set, ids that follow
+the people, each body where its person is, and the ids kept over a resume."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+from pipeline_scene import FRAMES, NO_PERSON, ONE_VIEW, project, scene_options, write_scene
+
+from mvhmr_logs.errors import ConfigError
+from mvhmr_logs.export.chunked import read_record
+from mvhmr_logs.export.options import ProcessOptions
+from mvhmr_logs.export.rrd import rows_per_entity
+from mvhmr_logs.pipeline import PEOPLE_KEY, SimulatedCrash, process
+
+pytestmark = pytest.mark.slow  # whole runs of the pipeline
+
+# each fitted body's COCO joints against its own person's, projected (as test_pipeline_e2e)
+MAX_MEDIAN_REPROJECTION_PX = 8.0
+NO_LANDMARKS = {"landmark_calibration": False}  # three usable frame sets teach nothing; saves a fit
+
+
+@pytest.fixture(scope="module")
+def scene(tmp_path_factory):
+    from mvhmr_logs.body import load_body_model
+
+    path = tmp_path_factory.mktemp("people") / "two.mcap"
+    truth = write_scene(path, load_body_model("anny"), people=2)
+    return path, truth
+
+
+@pytest.fixture(scope="module")
+def run(scene, tmp_path_factory):
+    path, _ = scene
+    out = tmp_path_factory.mktemp("people_run")
+    return process(scene_options(path, out, max_people=2, tta=NO_LANDMARKS))
+
+
+def _true_person(row: dict, truth: dict) -> tuple[int, float]:
+    """The scene person whose COCO joints the row's are nearest to, and the row's median pixel
+    distance to that person's joints in the row's views."""
+    joints = np.asarray(row["joints3d"])[:17]
+    people = truth["people_coco17"]
+    nearest = int(np.argmin([np.linalg.norm(joints - p[row["frame_index"]], axis=1).mean() for p in people]))
+    target = people[nearest][row["frame_index"]]
+    px = [
+        np.median(
+            np.linalg.norm(
+                project(truth["cameras"][c], joints) - project(truth["cameras"][c], target), axis=1
+            )
+        )
+        for c in row["views"]
+    ]
+    return nearest, float(np.median(px))
+
+
+def test_a_row_per_person_and_frame_set_each_on_its_person(run, scene) -> None:
+    _, truth = scene
+    rows = pq.read_table(run.out_dir / "tracks.parquet").to_pylist()
+    used = [f for f in range(FRAMES) if f not in (NO_PERSON, ONE_VIEW)]
+    assert [(r["frame_index"], r["person_id"]) for r in rows] == [(f, p) for f in used for p in (0, 1)]
+    person_of_id: dict[int, set[int]] = {0: set(), 1: set()}
+    for row in rows:
+        nearest, px = _true_person(row, truth)
+        person_of_id[row["person_id"]].add(nearest)
+        assert px < MAX_MEDIAN_REPROJECTION_PX, (row["frame_index"], row["person_id"], px)
+        assert sorted(row["views"]) == sorted(truth["cameras"])
+    # an id is one person all along, and the two ids are the two people
+    assert sorted(len(s) for s in person_of_id.values()) == [1, 1]
+    assert person_of_id[0] != person_of_id[1]
+    assert run.run["framesets"]["used"] == len(used) and run.run["rows"] == 2 * len(used)
+
+
+def test_rrd_holds_both_bodies_and_both_loss_traces(run) -> None:
+    counts = rows_per_entity(run.out_dir / "run.rrd")
+    for person in (0, 1):
+        assert f"/world/bodies/person_{person}/mesh" in counts
+        assert f"/world/bodies/person_{person}/joints" in counts
+        assert any(e.startswith(f"/tta/loss_final/person_{person}/") for e in counts)
+    traces = pq.read_table(run.out_dir / "traces.parquet")
+    assert set(traces.column("person_id").to_pylist()) == {0, 1}
+
+
+def test_interrupted_run_resumes_with_the_same_people(scene, run, tmp_path) -> None:
+    path, _ = scene
+    options = scene_options(path, tmp_path, max_people=2, tta=NO_LANDMARKS)
+    with pytest.raises(SimulatedCrash):
+        process(dataclasses.replace(options, fail_after_chunks=1))
+    (part,) = sorted((tmp_path / "tracks.parts").glob("chunk-*.parquet"))
+    carried = read_record(part).info[PEOPLE_KEY]  # what the resume picks the people up from
+    assert sorted(p["id"] for p in carried["people"]) == [0, 1] and carried["next_id"] == 2
+    resumed = process(options)
+    assert resumed.resumed_after_frame == 1
+    full = pq.read_table(run.out_dir / "tracks.parquet").to_pylist()
+    again = pq.read_table(tmp_path / "tracks.parquet").to_pylist()
+    assert [(r["frame_index"], r["person_id"]) for r in again] == [
+        (r["frame_index"], r["person_id"]) for r in full
+    ]
+    for a, b in zip(full, again, strict=True):
+        np.testing.assert_allclose(np.asarray(a["joints3d"]), np.asarray(b["joints3d"]), atol=1e-5)
+
+
+def test_several_people_need_calibration_and_one_process(scene, tmp_path) -> None:
+    path, _ = scene
+    with pytest.raises(ConfigError, match="calibration-free"):
+        process(scene_options(path, tmp_path, max_people=2, mode="calibration-free"))
+    with pytest.raises(ConfigError, match="drop --workers"):
+        ProcessOptions(input=path, out_dir=tmp_path, max_people=2, workers=2)
