@@ -12,10 +12,10 @@ together as one recording with our bodies over the original footage:
 - timelines: ``timestamp`` (the frame set's time, ns since the epoch, as the importer's) and ``frame``.
 
 Ours on top: ``/<cam>/image/keypoints/detected`` and ``.../fitted`` (2D, in that
-image plane), ``world/bodies/person_<id>/{mesh,joints,skeleton}`` in the named
-frame of reference (``world``, or the camera frame in calibration-free runs),
-``tta/loss/frame_<n>`` per-step loss curves on the ``tta_step`` timeline and
-``tta/loss_final/<term>`` on ``frame``. ``--rrd-images thumb`` puts downscaled
+image plane, every person's), ``world/bodies/person_<id>/{mesh,joints,skeleton}``
+in the named frame of reference (``world``, or the camera frame in
+calibration-free runs), ``tta/loss/person_<id>/frame_<n>`` per-step loss curves
+on the ``tta_step`` timeline and ``tta/loss_final/person_<id>/<term>`` on ``frame``. ``--rrd-images thumb`` puts downscaled
 images (and the 2D overlays, scaled) in their own plane ``/<cam>/thumb``.
 
 Each chunk is its own ``run.parts/chunk-N.rrd`` (plus ``header.rrd`` with the
