@@ -51,11 +51,6 @@ class PeopleTracker:
         self._people: dict[int, SubjectSelector] = {}
         self._next_id = 0
 
-    @property
-    def person_ids(self) -> list[int]:
-        """The ids of the people tracked now, ascending."""
-        return sorted(self._people)
-
     def update(self, detections: Detections, cameras: Mapping[str, CameraModel]) -> dict[int, Detections]:
         """Person id → that person's ``Detections`` (their detection alone in each view that sees them,
         no persons elsewhere), for every person found in this frame set; ascending ids."""
