@@ -155,6 +155,7 @@ def demo_cmd(
     frames: int = typer.Option(12, "--frames", help="Frames to render (4 cameras each)."),
     seed: int = typer.Option(0, "--seed", help="Scene seed (body, clothes, camera placement)."),
     steps: int = typer.Option(None, "--steps", help="TTA steps (default: the backbone's table)."),
+    people: int = typer.Option(1, "--people", help="People walking side by side (> 1: --max-people)."),
     quiet: bool = typer.Option(False, "--quiet", help="No progress output."),
 ) -> None:
     """Render a synthetic 4-camera recording with ground truth, process it, print the errors."""
@@ -162,25 +163,37 @@ def demo_cmd(
     from pathlib import Path
 
     from mvhmr_logs.body import load_body_model
-    from mvhmr_logs.eval.demo import read_ground_truth, score_tracks, write_demo_recording
+    from mvhmr_logs.eval.demo import read_ground_truth, score_people, score_tracks, write_demo_recording
     from mvhmr_logs.export.options import load_options
     from mvhmr_logs.pipeline import RichProgress, process
 
     if frames < 2:
         raise typer.BadParameter("--frames must be at least 2")
+    if people < 1:
+        raise typer.BadParameter("--people must be at least 1")
     t0 = time.perf_counter()
     folder = Path(out)
     body = load_body_model("anny")
-    rec = write_demo_recording(folder / "demo.mcap", body, num_frames=frames, seed=seed)
+    rec = write_demo_recording(folder / "demo.mcap", body, num_frames=frames, seed=seed, people=people)
     summary = f"{frames} frames x {len(rec.cameras)} cameras, {rec.seconds:.1f} s"
     typer.echo(f"wrote {rec.path} ({summary})", err=True)
     options = load_options(str(rec.path), {"out_dir": str(folder / "demo.mvhmr"), "steps": steps,
-                                           "overwrite": True, "quiet": quiet}, None)
+                                           "overwrite": True, "quiet": quiet, "max_people": people}, None)
     result = process(options, progress=RichProgress(quiet=quiet))
-    scores = score_tracks(result.out_dir / "tracks.parquet", read_ground_truth(rec.path), body)
-    typer.echo(f"MPJPE {scores['mpjpe_mm']:.1f} mm  PA-MPJPE {scores['pa_mpjpe_mm']:.1f} mm  "
-               f"({scores['frames']} of {frames} frames, {result.run.get('mode')}, vs the ground truth "
-               f"stored in the recording)")
+    truth = read_ground_truth(rec.path)
+    if people == 1:
+        scores = score_tracks(result.out_dir / "tracks.parquet", truth, body)
+        typer.echo(f"MPJPE {scores['mpjpe_mm']:.1f} mm  PA-MPJPE {scores['pa_mpjpe_mm']:.1f} mm  "
+                   f"({scores['frames']} of {frames} frames, {result.run.get('mode')}, vs the ground truth "
+                   f"stored in the recording)")
+    else:
+        scores = score_people(result.out_dir / "tracks.parquet", truth, body)
+        for person in scores["people"]:
+            ids = ", ".join(f"id {i}: {n}" for i, n in person["person_ids"].items()) or "no rows"
+            typer.echo(f"person {person['person']}: MPJPE {person['mpjpe_mm']:.1f} mm  PA-MPJPE "
+                       f"{person['pa_mpjpe_mm']:.1f} mm  ({person['frames']} of {frames} frames; {ids})")
+        typer.echo(f"id switches: {scores['id_switches']}  ({result.run.get('mode')}, vs the ground truth "
+                   f"stored in the recording)")
     typer.echo(f"rerun: {result.out_dir / 'run.rrd'}   tracks: {result.out_dir / 'tracks.parquet'}   "
                f"({time.perf_counter() - t0:.0f} s)")
 

@@ -43,6 +43,11 @@ NUM_BODY_LANDMARKS = 33
 BLAZEPOSE33_NAMES = tuple(get_layout("blazepose33").names)
 # A camera's track survives a gap of this many frame indices (a dropped frame), not a seek.
 MAX_TRACK_GAP = 3
+# Two detections with landmark boxes overlapping more than this are one person (tracks merge, hits repeat).
+SAME_PERSON_IOU = 0.5
+# A detector hit centred within this fraction of a tracked ROI's size from it is that tracked person's:
+# the landmark model need not run on it again (side-by-side people's centres are further apart).
+SAME_ROI_CENTRE = 0.1
 
 
 class _Model:
@@ -176,7 +181,8 @@ class BlazePoseDetector(Detector):
         results: list[tuple[PersonDetection, _Track]] = []
         for track in state.tracks:
             found = self._person_on(image_rgb, track.rect, track.track_id)
-            if found is not None:
+            # two tracks can drift onto one person: the older keeps them, the other counts as lost
+            if found is not None and not any(_same_person(found[0], p) for p, _ in results):
                 results.append(found)
         state.frames_since_detect += 1
         lost = len(results) < len(state.tracks)
@@ -187,13 +193,13 @@ class BlazePoseDetector(Detector):
             for rect in self.detect_persons(image_rgb):
                 if len(results) >= self.max_people:
                     break
-                if any(_box_iou(rect.bbox_xyxy(), t.rect.bbox_xyxy()) > 0.5 for _, t in results):
+                # a tracked person's own hit (ROIs, 1.25x the body, overlap for people side by side)
+                if any(_same_roi(rect, t.rect) for _, t in results):
                     continue
                 found = self._person_on(image_rgb, rect, self._new_id())
                 if found is not None and self.refine_on_detect:
                     found = self._person_on(image_rgb, found[1].rect, found[1].track_id) or found
-                if found is not None and not any(
-                        _box_iou(found[0].bbox_xyxy, p.bbox_xyxy) > 0.5 for p, _ in results):
+                if found is not None and not any(_same_person(found[0], p) for p, _ in results):
                     results.append(found)
         state.tracks = [track for _, track in results] if self.tracking else []
         return [_clip_box(person, width, height) for person, _ in results]
@@ -253,6 +259,17 @@ def _clip_box(person: PersonDetection, width: int, height: int) -> PersonDetecti
     box[[1, 3]] = np.clip(box[[1, 3]], 0, height - 1)
     return PersonDetection(box, person.keypoints, person.layout, person.score, person.world_landmarks_m,
                            person.track_id)
+
+
+def _same_person(a: PersonDetection, b: PersonDetection) -> bool:
+    """Whether two detections' landmark boxes overlap by more than ``SAME_PERSON_IOU``."""
+    return _box_iou(a.bbox_xyxy, b.bbox_xyxy) > SAME_PERSON_IOU
+
+
+def _same_roi(a: RotatedRect, b: RotatedRect) -> bool:
+    """Whether two ROIs are centred within ``SAME_ROI_CENTRE`` of their size (one person's hip centre)."""
+    gap = math.dist(a.center, b.center)
+    return gap < SAME_ROI_CENTRE * max(a.size, b.size)
 
 
 def _box_iou(a: np.ndarray, b: np.ndarray) -> float:

@@ -16,18 +16,25 @@ away) and writes a Foxglove-protobuf MCAP with ``FoxgloveMcapWriter``:
   (J x 3 x 3), ``shape``, ``transl`` (m) and ``joints3d`` (J+1 x 3, m);
 - an MCAP metadata record ``demo`` saying what made the file and where the truth is.
 
+With ``people`` > 1 more bodies (each its own seed: shape, clothes, heading) walk beside
+the first, ``PEOPLE_SPACING_M`` apart along world y, all in every image; the truth's
+``frames`` stay the first person's, and ``other_people`` holds the others' frames, in order.
+
 Measured (``mvhmr-logs demo``, 12 frames, seed 0, blazepose-fit + TTA, calibrated): MPJPE
 54.2 mm, PA-MPJPE 21.7 mm; 7.5 min wall on 2 cores shared with other jobs (load ~11),
 2 min 24 s of CPU; rendering and writing the recording took 14 s of it.
 
 ``score_tracks`` compares a ``tracks.parquet`` with that ground truth (root-aligned
-MPJPE and PA-MPJPE over the evaluation joints of ``benchmark.eval_joint_indices``).
+MPJPE and PA-MPJPE over the evaluation joints of ``benchmark.eval_joint_indices``);
+``score_people`` does so for every person, each row scored against the true person
+nearest it, and counts the rows whose person id is not their true person's usual one.
 """
 
 from __future__ import annotations
 
 import json
 import time
+from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -44,6 +51,7 @@ from mvhmr_logs.types import CameraModel
 
 GROUND_TRUTH_ATTACHMENT = "ground_truth.json"
 T0_NS = 1_700_000_000_000_000_000
+PEOPLE_SPACING_M = 1.2  # how far beside each other the demo's people walk (world y)
 
 
 @dataclass(frozen=True)
@@ -107,6 +115,7 @@ def write_demo_recording(
     fps: float = 15.0,
     seed: int = 0,
     jpeg_quality: int = 90,
+    people: int = 1,
 ) -> DemoRecording:
     """Render the demo scene into the MCAP ``path`` (see the module docstring for its layout)."""
     from mvhmr_logs.ingest.writer import FoxgloveMcapWriter
@@ -115,16 +124,19 @@ def write_demo_recording(
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(seed)
-    motion = demo_motion(body, num_frames, seed)
-    posed = [pose_body(body, p) for p in motion]
-    all_verts = np.concatenate([v[:: max(1, len(v) // 1500)] for _, v, _ in posed])
+    motions = [demo_motion(body, num_frames, seed + k) for k in range(people)]
+    for k, motion in enumerate(motions[1:], start=1):
+        for params in motion:
+            params["transl"] = params["transl"] + np.array([0.0, k * PEOPLE_SPACING_M, 0.0])
+    posed = [[pose_body(body, p) for p in motion] for motion in motions]
+    all_verts = np.concatenate([v[:: max(1, len(v) // 1500)] for person in posed for _, v, _ in person])
     cameras = make_rig(rng, 4, "pose2sim", all_verts, margin_px=25.0)
     frames = body_frames(body)
-    rest = body.zero_params()
-    rest_params = {k: v.numpy() for k, v in rest.items()}
-    rest_params["shape"] = motion[0]["shape"]
-    rest_j, rest_v, _ = pose_body(body, rest_params)
-    colors = body_vertex_colors(body, frames, rest_v, rest_j, rng)
+    rest_params = {k: v.numpy() for k, v in body.zero_params().items()}
+    colors = []
+    for motion in motions:
+        rest_j, rest_v, _ = pose_body(body, {**rest_params, "shape": motion[0]["shape"]})
+        colors.append(body_vertex_colors(body, frames, rest_v, rest_j, rng))
     faces = body.faces.cpu().numpy()
     floor = floor_mesh(center_xy=(0.0, 0.0), size_m=40.0, tiles=80)
     names = ("root", *body.body_pose_joint_names)
@@ -144,31 +156,27 @@ def write_demo_recording(
             for n, c in cameras.items()
         },
         "frames": [],
+        "other_people": [[] for _ in motions[1:]],
     }
     renderers: dict[tuple[int, int], Renderer] = {}
     with FoxgloveMcapWriter(path) as writer:
         writer.write_camera_extrinsics(list(cameras.values()), T0_NS - 5_000_000)
-        for i, (params, (joints, verts, _)) in enumerate(zip(motion, posed, strict=True)):
+        for i in range(num_frames):
             t_ns = T0_NS + round(i * 1e9 / fps)
-            mesh = Mesh(verts.astype(np.float32), faces, colors)
+            meshes = [floor] + [
+                Mesh(person[i][1].astype(np.float32), faces, person_colors)
+                for person, person_colors in zip(posed, colors, strict=True)
+            ]
             for name, cam in cameras.items():
                 size = (cam.width, cam.height)
                 if size not in renderers:
                     renderers[size] = Renderer(*size)
-                image = renderers[size].render(cam, [floor, mesh])
+                image = renderers[size].render(cam, meshes)
                 writer.write_calibration(cam, t_ns)
                 writer.write_image(name, image, t_ns, fmt="jpeg", quality=jpeg_quality)
-            truth["frames"].append(
-                {
-                    "frame_index": i,
-                    "timestamp_ns": t_ns,
-                    "global_orient": params["global_orient"].tolist(),
-                    "body_pose": params["body_pose"].tolist(),
-                    "shape": np.asarray(params["shape"]).tolist(),
-                    "transl": np.asarray(params["transl"]).tolist(),
-                    "joints3d": joints.tolist(),
-                }
-            )
+            for k, (motion, person) in enumerate(zip(motions, posed, strict=True)):
+                frame = _truth_frame(i, t_ns, motion[i], person[i][0])
+                (truth["frames"] if k == 0 else truth["other_people"][k - 1]).append(frame)
         writer.write_attachment(
             GROUND_TRUTH_ATTACHMENT, json.dumps(truth).encode(), "application/json", T0_NS
         )
@@ -188,6 +196,18 @@ def write_demo_recording(
     return DemoRecording(path, cameras, truth, time.perf_counter() - t_start)
 
 
+def _truth_frame(index: int, t_ns: int, params: dict[str, np.ndarray], joints: np.ndarray) -> dict:
+    return {
+        "frame_index": index,
+        "timestamp_ns": t_ns,
+        "global_orient": params["global_orient"].tolist(),
+        "body_pose": params["body_pose"].tolist(),
+        "shape": np.asarray(params["shape"]).tolist(),
+        "transl": np.asarray(params["transl"]).tolist(),
+        "joints3d": joints.tolist(),
+    }
+
+
 def read_ground_truth(path: str | Path) -> dict:
     """The ``ground_truth.json`` attachment of a demo recording."""
     from mcap.reader import make_reader
@@ -203,24 +223,69 @@ def score_tracks(tracks_path: str | Path, truth: dict, body: BodyModel) -> dict[
     """Root-aligned MPJPE and PA-MPJPE (mm) of the subject's rows in ``tracks_path`` against ``truth``."""
     import pyarrow.parquet as pq
 
-    from mvhmr_logs.eval.benchmark import body_errors_mm
-
-    table = pq.read_table(tracks_path).to_pylist()
     by_frame = {f["frame_index"]: f for f in truth["frames"]}
-    J1 = body.num_body_joints + 1
     mp, pa = [], []
-    for row in table:
+    for row in pq.read_table(tracks_path).to_pylist():
         if row["person_id"] != 0 or row["frame_index"] not in by_frame:
             continue
-        pred = np.asarray(row["joints3d"], np.float64)[-J1:]  # the skeleton: the root, then posed joints
-        gt = np.asarray(by_frame[row["frame_index"]]["joints3d"])
-        ref = row["frame_of_reference"]
-        if ref != "world":
-            cam = truth["cameras"][ref]
-            gt = gt @ np.asarray(cam["R_world_to_cam"]).T + np.asarray(cam["t_world_to_cam"])
-        m, p, _ = body_errors_mm(pred, gt, None, None, body)
+        pred, gt = _skeletons(row, by_frame[row["frame_index"]], truth, body)
+        m, p = _errors_mm(pred, gt, body)
         mp.append(m)
         pa.append(p)
     if not mp:
         raise InputError(f"{tracks_path}: no subject rows to score")
     return {"frames": len(mp), "mpjpe_mm": float(np.mean(mp)), "pa_mpjpe_mm": float(np.mean(pa))}
+
+
+def score_people(tracks_path: str | Path, truth: dict, body: BodyModel) -> dict:
+    """Every true person's MPJPE and PA-MPJPE (mm, as ``score_tracks``) over the rows nearest them
+    (mean joint distance, in the row's frame), the person ids those rows carry, and ``id_switches``:
+    rows whose id is not the one their true person carries most often."""
+    import pyarrow.parquet as pq
+
+    people = [truth["frames"], *truth.get("other_people", [])]
+    by_frame = [{f["frame_index"]: f for f in frames} for frames in people]
+    errors: list[list[tuple[float, float]]] = [[] for _ in people]
+    ids: list[Counter] = [Counter() for _ in people]
+    for row in pq.read_table(tracks_path).to_pylist():
+        candidates = [(k, f[row["frame_index"]]) for k, f in enumerate(by_frame) if row["frame_index"] in f]
+        if not candidates:
+            continue
+        pairs = [(k, *_skeletons(row, frame, truth, body)) for k, frame in candidates]
+        k, pred, gt = min(pairs, key=lambda kpg: float(np.linalg.norm(kpg[1] - kpg[2], axis=1).mean()))
+        errors[k].append(_errors_mm(pred, gt, body))
+        ids[k][row["person_id"]] += 1
+    out = []
+    for k, (person_errors, person_ids) in enumerate(zip(errors, ids, strict=True)):
+        mp, pa = (np.mean([e[i] for e in person_errors]) if person_errors else np.nan for i in (0, 1))
+        out.append(
+            {
+                "person": k,
+                "frames": len(person_errors),
+                "mpjpe_mm": float(mp),
+                "pa_mpjpe_mm": float(pa),
+                "person_ids": dict(sorted(person_ids.items())),
+            }
+        )
+    switches = sum(sum(c.values()) - max(c.values()) for c in ids if c)
+    return {"people": out, "id_switches": int(switches)}
+
+
+def _skeletons(row: dict, truth_frame: dict, truth: dict, body: BodyModel) -> tuple[np.ndarray, np.ndarray]:
+    """A track row's skeleton (the root, then the posed joints) and the true one, both in the row's frame
+    of reference (m)."""
+    J1 = body.num_body_joints + 1
+    pred = np.asarray(row["joints3d"], np.float64)[-J1:]
+    gt = np.asarray(truth_frame["joints3d"])
+    ref = row["frame_of_reference"]
+    if ref != "world":
+        cam = truth["cameras"][ref]
+        gt = gt @ np.asarray(cam["R_world_to_cam"]).T + np.asarray(cam["t_world_to_cam"])
+    return pred, gt
+
+
+def _errors_mm(pred: np.ndarray, gt: np.ndarray, body: BodyModel) -> tuple[float, float]:
+    from mvhmr_logs.eval.benchmark import body_errors_mm
+
+    m, p, _ = body_errors_mm(pred, gt, None, None, body)
+    return float(m), float(p)
