@@ -10,6 +10,7 @@ import pytest
 from mvhmr_logs.eval.demo import (
     GROUND_TRUTH_ATTACHMENT,
     read_ground_truth,
+    score_people,
     score_tracks,
     write_demo_recording,
 )
@@ -99,3 +100,76 @@ def test_demo_command_end_to_end(tmp_path):
     assert "MPJPE" in result.output and "PA-MPJPE" in result.output
     assert (tmp_path / "out" / "demo.mvhmr" / "run.rrd").is_file()
     assert (tmp_path / "out" / "demo.mvhmr" / "tracks.parquet").is_file()
+
+
+@pytest.fixture(scope="module")
+def two_people(tmp_path_factory, anny_body):
+    path = tmp_path_factory.mktemp("demo_people") / "two.mcap"
+    return write_demo_recording(path, anny_body, num_frames=3, seed=0, people=2)
+
+
+def test_two_people_are_rendered_with_their_truth(two_people):
+    truth = read_ground_truth(two_people.path)
+    assert len(truth["frames"]) == 3 and len(truth["other_people"]) == 1
+    first = np.array([f["joints3d"] for f in truth["frames"]])
+    second = np.array([f["joints3d"] for f in truth["other_people"][0]])
+    gap = np.linalg.norm(second[:, 0, :2] - first[:, 0, :2], axis=1)
+    assert np.all(gap > 0.9)  # side by side, apart
+
+
+def test_blazepose_finds_both_people_once_each(two_people):
+    """Both people in at least three of the four views in every frame, never one person twice (two
+    tracks that drift onto one body, or a hit taken for a tracked person because ROIs overlap)."""
+    from mvhmr_logs.detect import make_detector
+    from mvhmr_logs.detect.blazepose import _box_iou
+
+    detector = make_detector("blazepose", max_people=2)
+    for fs in open_recording(two_people.path, IngestOptions()).iter_framesets():
+        det = detector.detect(fs)
+        both = [c for c in fs.camera_names if len(det.per_camera[c]) == 2]
+        assert len(both) >= 3, f"frame {fs.frame_index}: both people in {both} only"
+        for c in both:
+            a, b = det.per_camera[c]
+            assert _box_iou(a.bbox_xyxy, b.bbox_xyxy) < 0.5, f"frame {fs.frame_index} {c}: one person twice"
+
+
+def test_scoring_people_matches_each_row_to_its_person(two_people, anny_body, tmp_path):
+    """The true skeletons as rows score zero whatever ids they carry; ids swapped halfway are switches."""
+    truth = read_ground_truth(two_people.path)
+    people = [truth["frames"], truth["other_people"][0]]
+    rows = []
+    for k, frames in enumerate(people):
+        for f in frames:
+            params = {n: np.asarray(f[n]) for n in ("global_orient", "body_pose", "shape", "transl")}
+            joints, _, kps = pose_body(anny_body, params, layouts=("coco17",))
+            swapped = f["frame_index"] >= 2
+            rows.append(
+                {
+                    "frame_index": f["frame_index"],
+                    "person_id": 7 + (k if not swapped else 1 - k),
+                    "frame_of_reference": "world",
+                    "joints3d": np.concatenate([kps["coco17"], joints]).tolist(),
+                }
+            )
+    path = tmp_path / "tracks.parquet"
+    pq.write_table(pa.Table.from_pylist(rows), path)
+    scores = score_people(path, truth, anny_body)
+    assert [p["frames"] for p in scores["people"]] == [3, 3]
+    assert all(p["mpjpe_mm"] < 1.0 and p["pa_mpjpe_mm"] < 1.0 for p in scores["people"])
+    assert scores["people"][0]["person_ids"] == {7: 2, 8: 1} and scores["id_switches"] == 2
+
+
+@pytest.mark.slow
+def test_demo_command_with_two_people(tmp_path):
+    from typer.testing import CliRunner
+
+    from mvhmr_logs.cli import app
+
+    result = CliRunner().invoke(
+        app, ["demo", str(tmp_path / "out"), "--frames", "2", "--steps", "2", "--people", "2", "--quiet"]
+    )
+    assert result.exit_code == 0, result.output
+    assert "person 0: MPJPE" in result.output and "person 1: MPJPE" in result.output
+    assert "id switches: 0" in result.output
+    tracks = pq.read_table(tmp_path / "out" / "demo.mvhmr" / "tracks.parquet")
+    assert sorted(set(tracks.column("person_id").to_pylist())) == [0, 1]

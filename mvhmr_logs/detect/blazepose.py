@@ -190,17 +190,23 @@ class BlazePoseDetector(Detector):
             not results or lost or state.frames_since_detect >= self.redetect_every)
         if want_more:
             state.frames_since_detect = 0
-            for rect in self.detect_persons(image_rgb):
-                if len(results) >= self.max_people:
+            # BlazePose's detector finds the dominant person: the people found so far are masked out
+            # before it looks again, one pass per person still missing (one pass for one person)
+            for _ in range(self.max_people - len(results)):
+                before = len(results)
+                for rect in self.detect_persons(_masked(image_rgb, [p for p, _ in results])):
+                    if len(results) >= self.max_people:
+                        break
+                    # a tracked person's own hit (ROIs, 1.25x the body, overlap for people side by side)
+                    if any(_same_roi(rect, t.rect) for _, t in results):
+                        continue
+                    found = self._person_on(image_rgb, rect, self._new_id())
+                    if found is not None and self.refine_on_detect:
+                        found = self._person_on(image_rgb, found[1].rect, found[1].track_id) or found
+                    if found is not None and not any(_same_person(found[0], p) for p, _ in results):
+                        results.append(found)
+                if len(results) == before:
                     break
-                # a tracked person's own hit (ROIs, 1.25x the body, overlap for people side by side)
-                if any(_same_roi(rect, t.rect) for _, t in results):
-                    continue
-                found = self._person_on(image_rgb, rect, self._new_id())
-                if found is not None and self.refine_on_detect:
-                    found = self._person_on(image_rgb, found[1].rect, found[1].track_id) or found
-                if found is not None and not any(_same_person(found[0], p) for p, _ in results):
-                    results.append(found)
         state.tracks = [track for _, track in results] if self.tracking else []
         return [_clip_box(person, width, height) for person, _ in results]
 
@@ -259,6 +265,20 @@ def _clip_box(person: PersonDetection, width: int, height: int) -> PersonDetecti
     box[[1, 3]] = np.clip(box[[1, 3]], 0, height - 1)
     return PersonDetection(box, person.keypoints, person.layout, person.score, person.world_landmarks_m,
                            person.track_id)
+
+
+def _masked(image_rgb: np.ndarray, persons: list[PersonDetection]) -> np.ndarray:
+    """``image_rgb`` with each person's landmark box filled with the image's mean colour (a copy;
+    the image itself when there is no one to mask)."""
+    if not persons:
+        return image_rgb
+    out = image_rgb.copy()
+    fill = image_rgb.reshape(-1, image_rgb.shape[-1]).mean(axis=0).astype(image_rgb.dtype)
+    height, width = image_rgb.shape[:2]
+    for person in persons:
+        x0, y0, x1, y1 = np.round(person.bbox_xyxy).astype(int)
+        out[max(y0, 0) : min(y1, height), max(x0, 0) : min(x1, width)] = fill
+    return out
 
 
 def _same_person(a: PersonDetection, b: PersonDetection) -> bool:
