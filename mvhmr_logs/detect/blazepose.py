@@ -9,6 +9,13 @@ world landmarks. The next frame of the same camera crops on the ROI derived
 from the alignment landmarks 33/34; the detector runs again only when a
 tracked pose flag drops below ``min_tracking_score`` (the original pipeline's
 behaviour), or when fewer than ``max_people`` persons are tracked.
+
+Several people (``max_people`` > 1; MediaPipe Pose is a one-person pipeline,
+and its detector finds an image's dominant person): the people found so far
+are masked out (their landmark boxes filled with the image's mean colour) before
+the detector looks again, one pass per person still missing; a tracked person
+whose landmarks land on another tracked person's is dropped (the two tracks
+merged), and the detector looks for the missing one.
 """
 
 from __future__ import annotations

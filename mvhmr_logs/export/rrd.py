@@ -15,8 +15,9 @@ Ours on top: ``/<cam>/image/keypoints/detected`` and ``.../fitted`` (2D, in that
 image plane, every person's), ``world/bodies/person_<id>/{mesh,joints,skeleton}``
 in the named frame of reference (``world``, or the camera frame in
 calibration-free runs), ``tta/loss/person_<id>/frame_<n>`` per-step loss curves
-on the ``tta_step`` timeline and ``tta/loss_final/person_<id>/<term>`` on ``frame``. ``--rrd-images thumb`` puts downscaled
-images (and the 2D overlays, scaled) in their own plane ``/<cam>/thumb``.
+on the ``tta_step`` timeline and ``tta/loss_final/person_<id>/<term>`` on ``frame``.
+``--rrd-images thumb`` puts downscaled images (and the 2D overlays, scaled) in
+their own plane ``/<cam>/thumb``.
 
 Each chunk is its own ``run.parts/chunk-N.rrd`` (plus ``header.rrd`` with the
 cameras and the blueprint). ``run.rrd`` is merged from them with ``rerun rrd
