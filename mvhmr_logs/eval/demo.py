@@ -186,6 +186,7 @@ def write_demo_recording(
                 "generator": "mvhmr-logs demo",
                 "seed": str(seed),
                 "frames": str(num_frames),
+                "people": str(people),
                 "fps": str(fps),
                 "body_model": body.name,
                 "ground_truth": f"attachment {GROUND_TRUTH_ATTACHMENT}",
