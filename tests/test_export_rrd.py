@@ -6,7 +6,16 @@ import numpy as np
 import pytest
 import rerun as rr
 
-from mvhmr_logs.export.rrd import BodyVisual, FrameVisual, RrdWriter, rows_per_entity, thumbnail
+from mvhmr_logs.export.rrd import (
+    BODY_COLOR,
+    FITTED_COLOR,
+    BodyVisual,
+    FrameVisual,
+    RrdWriter,
+    person_colors,
+    rows_per_entity,
+    thumbnail,
+)
 from mvhmr_logs.export.schema import coco17_names
 from mvhmr_logs.types import CameraModel
 
@@ -185,3 +194,10 @@ def test_thumbnails_keep_the_aspect_and_map_to_themselves() -> None:
     assert thumbnail(thumb) is thumb
     small = image[:100, :80]
     assert thumbnail(small) is small
+
+
+def test_people_get_colours_of_their_own_the_first_keeps_the_default() -> None:
+    assert person_colors(0) == (BODY_COLOR, FITTED_COLOR)
+    meshes = [person_colors(k)[0] for k in range(6)]
+    assert len(set(meshes)) == 6  # the first six people all differ
+    assert person_colors(7) == person_colors(2)  # then the palette repeats

@@ -78,6 +78,18 @@ COCO_EDGES = (
 DETECTED_COLOR = (255, 200, 0)
 FITTED_COLOR = (0, 200, 255)
 BODY_COLOR = (120, 180, 255)
+# the 3D body of person id k > 0 (mesh, joints, skeleton), k - 1 modulo the list: tells people apart in 3D
+OTHER_PEOPLE_COLORS = ((255, 140, 90), (140, 220, 120), (220, 130, 230), (250, 210, 90), (120, 220, 220))
+
+
+def person_colors(person_id: int) -> tuple[tuple[int, int, int], tuple[int, int, int]]:
+    """(mesh colour, joints and skeleton colour) of ``person_id``'s 3D body, RGB 0-255."""
+    if person_id == 0:
+        return BODY_COLOR, FITTED_COLOR
+    color = OTHER_PEOPLE_COLORS[(person_id - 1) % len(OTHER_PEOPLE_COLORS)]
+    return color, color
+
+
 MERGE_FRACTION = 0.25
 MERGE_BATCH = 256  # files per `rerun rrd merge` call when rebuilding (bounded command lines)
 
@@ -409,20 +421,19 @@ class RrdWriter:
             ref = body.frame_of_reference
             frame = rr.CoordinateFrame(frame_name(self.cameras[ref]) if ref in self.cameras else ref)
             joints = np.asarray(body.joints3d, dtype=np.float32)
-            rec.log(f"{base}/joints", rr.Points3D(joints, radii=0.015, colors=FITTED_COLOR), frame)
+            body_color, joint_color = person_colors(body.person_id)
+            rec.log(f"{base}/joints", rr.Points3D(joints, radii=0.015, colors=joint_color), frame)
             if self.edges:
                 rec.log(
                     f"{base}/skeleton",
-                    rr.LineStrips3D(
-                        [joints[[a, b]] for a, b in self.edges], radii=0.008, colors=FITTED_COLOR
-                    ),
+                    rr.LineStrips3D([joints[[a, b]] for a, b in self.edges], radii=0.008, colors=joint_color),
                     frame,
                 )
             if body.vertices is not None and self.faces is not None:
                 if body.person_id not in self._faces_logged:  # topology once per part, static
                     rec.log(
                         f"{base}/mesh",
-                        rr.Mesh3D.from_fields(triangle_indices=self.faces, albedo_factor=BODY_COLOR),
+                        rr.Mesh3D.from_fields(triangle_indices=self.faces, albedo_factor=body_color),
                         static=True,
                     )
                     self._faces_logged.add(body.person_id)
