@@ -156,6 +156,7 @@ def demo_cmd(
     seed: int = typer.Option(0, "--seed", help="Scene seed (body, clothes, camera placement)."),
     steps: int = typer.Option(None, "--steps", help="TTA steps (default: the backbone's table)."),
     people: int = typer.Option(1, "--people", help="People walking side by side (> 1: --max-people)."),
+    crossing: bool = typer.Option(False, "--crossing", help="The second person crosses the first's path."),
     quiet: bool = typer.Option(False, "--quiet", help="No progress output."),
 ) -> None:
     """Render a synthetic 4-camera recording with ground truth, process it, print the errors."""
@@ -171,10 +172,14 @@ def demo_cmd(
         raise typer.BadParameter("--frames must be at least 2")
     if people < 1:
         raise typer.BadParameter("--people must be at least 1")
+    if crossing and people < 2:
+        raise typer.BadParameter("--crossing needs --people 2 or more")
     t0 = time.perf_counter()
     folder = Path(out)
     body = load_body_model("anny")
-    rec = write_demo_recording(folder / "demo.mcap", body, num_frames=frames, seed=seed, people=people)
+    rec = write_demo_recording(
+        folder / "demo.mcap", body, num_frames=frames, seed=seed, people=people, crossing=crossing
+    )
     summary = f"{frames} frames x {len(rec.cameras)} cameras, {rec.seconds:.1f} s"
     typer.echo(f"wrote {rec.path} ({summary})", err=True)
     options = load_options(str(rec.path), {"out_dir": str(folder / "demo.mvhmr"), "steps": steps,

@@ -173,3 +173,25 @@ def test_demo_command_with_two_people(tmp_path):
     assert "id switches: 0" in result.output
     tracks = pq.read_table(tmp_path / "out" / "demo.mvhmr" / "tracks.parquet")
     assert sorted(set(tracks.column("person_id").to_pylist())) == [0, 1]
+
+
+def test_crossing_walks_the_second_person_across_the_first_ones_path(anny_body, tmp_path):
+    from mvhmr_logs.eval.demo import CROSSING_BEYOND_M
+
+    rec = write_demo_recording(tmp_path / "cross.mcap", anny_body, num_frames=3, people=2, crossing=True)
+    first = np.array([f["transl"] for f in rec.ground_truth["frames"]])
+    second = np.array([f["transl"] for f in rec.ground_truth["other_people"][0]])
+    np.testing.assert_allclose(
+        second[:, :2], [[CROSSING_BEYOND_M, 1.0], [CROSSING_BEYOND_M, 0.0], [CROSSING_BEYOND_M, -1.0]]
+    )
+    assert np.all(np.abs(first[:, 1]) < 0.3)  # the first walks along x, across whose line the second passes
+
+
+def test_demo_command_refuses_crossing_alone(tmp_path):
+    from typer.testing import CliRunner
+
+    from mvhmr_logs.cli import app
+
+    result = CliRunner().invoke(app, ["demo", str(tmp_path / "out"), "--crossing"])
+    assert result.exit_code != 0 and "--people 2" in result.output
+    assert not (tmp_path / "out").exists()

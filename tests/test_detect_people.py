@@ -29,6 +29,7 @@ PEOPLE = [
     (_figure(1), np.array([0.0, 0.0, 0.0]), np.array([0.03, 0.0, 0.0])),
     (_figure(2), np.array([0.1, -0.9, 0.0]), np.array([-0.04, 0.0, 0.0])),
     (_figure(3), np.array([-0.6, 0.8, 0.0]), np.array([0.0, -0.02, 0.0])),
+    (_figure(1), np.array([0.0, 0.3, 0.0]), np.array([0.03, 0.0, 0.0])),  # person 0's twin, close beside
 ]
 
 
@@ -97,6 +98,23 @@ def test_a_person_seen_in_one_view_only_is_no_newcomer() -> None:
     present["cam02"] = [0, 2]
     found = tracker.update(_frame(0, present), CAMERAS)
     assert list(found) == [0] and _who(found) == {0: 0}
+
+
+def test_a_person_hidden_in_one_view_leaves_the_other_persons_detection_to_them() -> None:
+    """Two alike people 0.3 m apart, each within the other's gate. When cam01 sees only one of them, the
+    detection goes to its own person, whichever id is served first."""
+    tracker = PeopleTracker(NAMES, max_people=2)
+    first = _who(tracker.update(_frame(0, _everyone([0, 3])), CAMERAS))
+    low, high = min(first), max(first)  # the lower id is hidden: a greedy pairing in id order would steal
+    for frame in range(1, 8):
+        present = _everyone([0, 3])
+        if 3 <= frame < 6:
+            present["cam01"] = [first[high]]
+        found = tracker.update(_frame(frame, present), CAMERAS)
+        assert _who(found) == first, f"frame {frame}"
+        if 3 <= frame < 6:
+            assert found[low].subject("cam01") is None
+            assert found[high].subject("cam01").track_id == first[high]
 
 
 def test_a_short_absence_keeps_the_id_a_long_one_gives_a_new_one() -> None:

@@ -103,10 +103,10 @@ class BlazePoseDetector(Detector):
     ``tracking=False`` runs the person detector on every frame (the baseline
     of ``tools/bench_detect.py``). ``redetect_every`` bounds how long a view
     with fewer than ``max_people`` tracked persons waits before looking for
-    more. ``refine_on_detect`` runs the landmark model a second time on the
-    ROI of its own first answer after a detection (the detector's ROI is
-    coarser than the tracked one; the original pipeline gets there one frame
-    later).
+    more (default 10 frame sets for one person, 1 for several).
+    ``refine_on_detect`` runs the landmark model a second time on the ROI of
+    its own first answer after a detection (the detector's ROI is coarser than
+    the tracked one; the original pipeline gets there one frame later).
     """
 
     name = "blazepose"
@@ -121,7 +121,7 @@ class BlazePoseDetector(Detector):
         tracking: bool = True,
         min_detection_score: float = 0.5,
         min_tracking_score: float = 0.5,
-        redetect_every: int = 10,
+        redetect_every: int | None = None,
         refine_on_detect: bool = True,
         num_threads: int | None = None,
     ) -> None:
@@ -135,7 +135,9 @@ class BlazePoseDetector(Detector):
         self.tracking = tracking
         self.min_detection_score = min_detection_score
         self.min_tracking_score = min_tracking_score
-        self.redetect_every = redetect_every
+        # one person: MediaPipe's pace; several: a person missing (occluded, just arrived) is looked for
+        # in every frame set, the detector being cheap beside the landmark model
+        self.redetect_every = redetect_every if redetect_every is not None else (10 if max_people == 1 else 1)
         self.refine_on_detect = refine_on_detect
         self._state: dict[str, _CameraState] = {}
         self._next_id = 0

@@ -2,10 +2,13 @@
 
 ``PeopleTracker`` keeps one ``SubjectSelector`` per tracked person. Per frame set:
 
-1. *The tracked.* In id order, each person's selector takes, in every view, the
-   detection that best matches the reprojection of that person's last 3D
-   keypoints (its gate, see ``SelectionConfig``), from the detections no lower
-   id has taken; it also undoes that person's left/right swaps. A tracked
+1. *The tracked.* In every view, the tracked people and the detections are
+   paired so that the sum of their distances (each detection against the
+   reprojection of a person's last 3D keypoints, within that person's gate, see
+   ``SelectionConfig``) is least (``scipy.optimize.linear_sum_assignment``): a
+   person hidden behind another leaves the other's detection to them. Each
+   person's selector then takes their detections and undoes that person's
+   left/right swaps. A tracked
    person never takes someone the views merely agree on (``reacquire=False``),
    so a newcomer is not mistaken for a person who stepped out of view.
 2. *Newcomers.* While fewer than ``max_people`` are tracked, the detections left
@@ -27,11 +30,13 @@ from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
+from scipy.optimize import linear_sum_assignment
 
 from mvhmr_logs.detect.selection import SelectionConfig, SubjectSelector, same_detection
 from mvhmr_logs.types import CameraModel, Detections, PersonDetection
 
 MIN_VIEWS_NEW = 2  # calibrated views that must agree on a newcomer
+UNPAIRABLE = 1e6  # the assignment's cost for a pair outside the person's gate (such pairs are dropped)
 
 
 class PeopleTracker:
@@ -60,8 +65,10 @@ class PeopleTracker:
             del self._people[pid]
         pool = {c: list(ps) for c, ps in detections.per_camera.items()}
         found: dict[int, Detections] = {}
-        for pid in sorted(self._people):
-            picks = self._take(self._people[pid], frame, pool, cameras)
+        for pid, own in self._assign(frame, pool, cameras).items():
+            picks = self._take(self._people[pid], frame, own, cameras)
+            for camera, person in picks.items():
+                pool[camera] = [q for q in pool[camera] if not same_detection(q, person)]
             if picks:
                 found[pid] = self._alone(detections, picks)
         # every leftover person may seed a newcomer; one that no second view agrees on is passed over
@@ -103,6 +110,23 @@ class PeopleTracker:
         self._next_id = max([int(state.get("next_id", 0)), *(p + 1 for p in self._people)])
 
     # -- internals ------------------------------------------------------------
+
+    def _assign(
+        self, frame: int, pool: Mapping[str, list[PersonDetection]], cameras: Mapping[str, CameraModel]
+    ) -> dict[int, dict[str, list[PersonDetection]]]:
+        """Tracked person id → view → the detection paired with them there (none, or one)."""
+        ids = sorted(self._people)
+        out: dict[int, dict[str, list[PersonDetection]]] = {pid: {c: [] for c in pool} for pid in ids}
+        for camera, persons in pool.items():
+            if not persons or not ids or camera not in cameras:
+                continue
+            costs = np.stack([self._people[pid].match_costs(cameras[camera], persons, frame) for pid in ids])
+            finite = np.isfinite(costs)
+            rows, cols = linear_sum_assignment(np.where(finite, costs, UNPAIRABLE))
+            for r, c in zip(rows, cols, strict=True):
+                if finite[r, c]:
+                    out[ids[r]][camera] = [persons[c]]
+        return out
 
     @staticmethod
     def _take(

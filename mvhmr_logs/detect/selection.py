@@ -291,24 +291,15 @@ class SubjectSelector:
 
     def _select_calibrated(self, detections: Detections, cameras: Mapping[str, CameraModel],
                            views: list[str], frame: int) -> dict[str, PersonDetection]:
-        cfg = self.config
         geo = {v: _ViewGeometry(cameras[v]) for v in views}
         candidates = {v: list(detections.per_camera[v]) for v in views}
-        age = frame - self._points3d_frame
         picks: dict[str, PersonDetection] = {}
-        recent = self._points3d is not None and age <= cfg.max_lost_frames
+        recent = self._recent(frame)
         if recent:
-            gate = cfg.track_gate_rel + cfg.gate_growth_rel * max(age - 1, 0)
             for v in views:
-                best = None
-                for person in candidates[v]:
-                    err = min(geo[v].reprojection_rel(self._points3d, person.keypoints, cfg.min_confidence),
-                              geo[v].reprojection_rel(self._points3d, person.keypoints[self.flip],
-                                                      cfg.min_confidence))
-                    if err < gate and (best is None or err < best[0]):
-                        best = (err, person)
-                if best is not None:
-                    picks[v] = best[1]
+                costs = self._gated_costs(geo[v], candidates[v], frame)
+                if len(costs) and np.isfinite(costs).any():
+                    picks[v] = candidates[v][int(np.argmin(costs))]
         if len(picks) < 2 and (self.reacquire or not recent):
             picks = self._select_by_agreement(candidates, geo)
         if not picks:
@@ -319,6 +310,27 @@ class SubjectSelector:
             self._points3d = self._triangulate(picks, geo)
             self._points3d_frame = frame
         return picks
+
+    def match_costs(self, camera: CameraModel, persons: Sequence[PersonDetection], frame: int) -> np.ndarray:
+        """Per person in ``camera``: how far (median reprojection error / box height, the better of as
+        is and mirrored) it is from the subject's recent 3D keypoints; inf outside the tracking gate,
+        or for every person when the subject was not triangulated recently."""
+        if not self._recent(frame):
+            return np.full(len(persons), np.inf)
+        return self._gated_costs(_ViewGeometry(camera), persons, frame)
+
+    def _recent(self, frame: int) -> bool:
+        return self._points3d is not None and frame - self._points3d_frame <= self.config.max_lost_frames
+
+    def _gated_costs(self, geo: _ViewGeometry, persons: Sequence[PersonDetection], frame: int) -> np.ndarray:
+        cfg = self.config
+        gate = cfg.track_gate_rel + cfg.gate_growth_rel * max(frame - self._points3d_frame - 1, 0)
+        costs = np.array([
+            min(geo.reprojection_rel(self._points3d, p.keypoints, cfg.min_confidence),
+                geo.reprojection_rel(self._points3d, p.keypoints[self.flip], cfg.min_confidence))
+            for p in persons
+        ])
+        return np.where(costs < gate, costs, np.inf)
 
     def _select_by_agreement(self, candidates: dict[str, list[PersonDetection]],
                              geo: dict[str, _ViewGeometry]) -> dict[str, PersonDetection]:

@@ -19,6 +19,8 @@ away) and writes a Foxglove-protobuf MCAP with ``FoxgloveMcapWriter``:
 With ``people`` > 1 more bodies (each its own seed: shape, clothes, heading) walk beside
 the first, ``PEOPLE_SPACING_M`` apart along world y, all in every image; the truth's
 ``frames`` stay the first person's, and ``other_people`` holds the others' frames, in order.
+With ``crossing`` the second person instead walks across the first one's path, 2 m along
+world y, ``CROSSING_BEYOND_M`` further along x, so each hides the other in some views.
 
 Measured (``mvhmr-logs demo``, 12 frames, seed 0, blazepose-fit + TTA, calibrated): MPJPE
 54.2 mm, PA-MPJPE 21.7 mm; 7.5 min wall on 2 cores shared with other jobs (load ~11),
@@ -52,6 +54,7 @@ from mvhmr_logs.types import CameraModel
 GROUND_TRUTH_ATTACHMENT = "ground_truth.json"
 T0_NS = 1_700_000_000_000_000_000
 PEOPLE_SPACING_M = 1.2  # how far beside each other the demo's people walk (world y)
+CROSSING_BEYOND_M = 0.6  # ``crossing``: how far beyond the first person's path the second one crosses (x)
 
 
 @dataclass(frozen=True)
@@ -116,6 +119,7 @@ def write_demo_recording(
     seed: int = 0,
     jpeg_quality: int = 90,
     people: int = 1,
+    crossing: bool = False,
 ) -> DemoRecording:
     """Render the demo scene into the MCAP ``path`` (see the module docstring for its layout)."""
     from mvhmr_logs.ingest.writer import FoxgloveMcapWriter
@@ -126,8 +130,12 @@ def write_demo_recording(
     rng = np.random.default_rng(seed)
     motions = [demo_motion(body, num_frames, seed + k) for k in range(people)]
     for k, motion in enumerate(motions[1:], start=1):
-        for params in motion:
-            params["transl"] = params["transl"] + np.array([0.0, k * PEOPLE_SPACING_M, 0.0])
+        for i, params in enumerate(motion):
+            if crossing and k == 1:  # from y = +1 m to -1 m, in place of the gait's own path
+                y = 1.0 - 2.0 * i / max(num_frames - 1, 1)
+                params["transl"] = np.array([CROSSING_BEYOND_M, y, params["transl"][2]])
+            else:
+                params["transl"] = params["transl"] + np.array([0.0, k * PEOPLE_SPACING_M, 0.0])
     posed = [[pose_body(body, p) for p in motion] for motion in motions]
     all_verts = np.concatenate([v[:: max(1, len(v) // 1500)] for person in posed for _, v, _ in person])
     cameras = make_rig(rng, 4, "pose2sim", all_verts, margin_px=25.0)
@@ -187,6 +195,7 @@ def write_demo_recording(
                 "seed": str(seed),
                 "frames": str(num_frames),
                 "people": str(people),
+                "crossing": str(crossing).lower(),
                 "fps": str(fps),
                 "body_model": body.name,
                 "ground_truth": f"attachment {GROUND_TRUTH_ATTACHMENT}",
