@@ -67,8 +67,7 @@ class PeopleTracker:
         found: dict[int, Detections] = {}
         for pid, own in self._assign(frame, pool, cameras).items():
             picks = self._take(self._people[pid], frame, own, cameras)
-            for camera, person in picks.items():
-                pool[camera] = [q for q in pool[camera] if not same_detection(q, person)]
+            _drop_taken(pool, picks)
             if picks:
                 found[pid] = self._alone(detections, picks)
         # every leftover person may seed a newcomer; one that no second view agrees on is passed over
@@ -77,8 +76,9 @@ class PeopleTracker:
             picks = self._take(selector, frame, pool, cameras)
             if not picks:
                 break
+            _drop_taken(pool, picks)
             if sum(c in cameras and cameras[c].has_extrinsics for c in picks) < MIN_VIEWS_NEW:
-                continue  # _take removed the lone pick from the pool: the next candidate's turn
+                continue  # the lone pick is out of the pool: the next candidate's turn
             pid, self._next_id = self._next_id, self._next_id + 1
             self._people[pid] = selector
             found[pid] = self._alone(detections, picks)
@@ -132,17 +132,14 @@ class PeopleTracker:
     def _take(
         selector: SubjectSelector,
         frame: int,
-        pool: dict[str, list[PersonDetection]],
+        pool: Mapping[str, list[PersonDetection]],
         cameras: Mapping[str, CameraModel],
     ) -> dict[str, PersonDetection]:
-        """The selector's pick in each view from ``pool`` (which loses the picks)."""
+        """The selector's pick in each view from ``pool``."""
         chosen = selector.update(
             Detections(frame_index=frame, per_camera={c: tuple(p) for c, p in pool.items()}), cameras
         )
-        picks = {c: p for c in chosen.per_camera if (p := chosen.subject(c)) is not None}
-        for camera, person in picks.items():
-            pool[camera] = [q for q in pool[camera] if not same_detection(q, person)]
-        return picks
+        return {c: p for c in chosen.per_camera if (p := chosen.subject(c)) is not None}
 
     @staticmethod
     def _alone(detections: Detections, picks: Mapping[str, PersonDetection]) -> Detections:
@@ -150,6 +147,12 @@ class PeopleTracker:
             frame_index=detections.frame_index,
             per_camera={c: ((picks[c],) if c in picks else ()) for c in detections.per_camera},
         )
+
+
+def _drop_taken(pool: dict[str, list[PersonDetection]], picks: Mapping[str, PersonDetection]) -> None:
+    """Take each view's pick out of ``pool`` (in place)."""
+    for camera, person in picks.items():
+        pool[camera] = [q for q in pool[camera] if not same_detection(q, person)]
 
 
 def _calibrated_views(pool: Mapping[str, list[PersonDetection]], cameras: Mapping[str, CameraModel]) -> int:
