@@ -77,7 +77,7 @@ class PeopleTracker:
             if not picks:
                 break
             _drop_taken(pool, picks)
-            if sum(c in cameras and cameras[c].has_extrinsics for c in picks) < MIN_VIEWS_NEW:
+            if sum(_calibrated(c, cameras) for c in picks) < MIN_VIEWS_NEW:
                 continue  # the lone pick is out of the pool: the next candidate's turn
             pid, self._next_id = self._next_id, self._next_id + 1
             self._people[pid] = selector
@@ -155,5 +155,10 @@ def _drop_taken(pool: dict[str, list[PersonDetection]], picks: Mapping[str, Pers
         pool[camera] = [q for q in pool[camera] if not same_detection(q, person)]
 
 
+def _calibrated(camera: str, cameras: Mapping[str, CameraModel]) -> bool:
+    return camera in cameras and cameras[camera].has_extrinsics
+
+
 def _calibrated_views(pool: Mapping[str, list[PersonDetection]], cameras: Mapping[str, CameraModel]) -> int:
-    return sum(bool(ps) and c in cameras and cameras[c].has_extrinsics for c, ps in pool.items())
+    """How many calibrated views still hold detections in ``pool``."""
+    return sum(bool(ps) and _calibrated(c, cameras) for c, ps in pool.items())
