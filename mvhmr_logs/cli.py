@@ -78,7 +78,11 @@ def process_cmd(
     recording: str = typer.Argument(..., help="The multi-camera MCAP file."),
     out: str = typer.Option(None, "-o", "--out", help="Output folder (default: <capture stem>.mvhmr/)."),
     config: str = typer.Option(None, "--config", help="TOML file with any of these settings (flags win)."),
-    mode: str = typer.Option(None, "--mode", help="auto (default) | calibrated | calibration-free."),
+    mode: str = typer.Option(
+        None,
+        "--mode",
+        help="auto (default) | calibrated | calibration-free | self-calibrated (poses from the person).",
+    ),
     cameras: str = typer.Option(None, "--cameras", help="Comma-separated camera names (default: all)."),
     start: float = typer.Option(None, "--start", help="Seconds from the recording start."),
     end: float = typer.Option(None, "--end", help="Seconds from the recording start."),

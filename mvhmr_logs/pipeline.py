@@ -29,6 +29,7 @@ import torch
 
 from mvhmr_logs.backbones.base import Backbone
 from mvhmr_logs.body.base import BodyModel
+from mvhmr_logs.body.keypoints import get_layout
 from mvhmr_logs.config import TTAConfig, tta_defaults
 from mvhmr_logs.detect.base import Detector
 from mvhmr_logs.errors import ConfigError, InputError
@@ -39,6 +40,7 @@ from mvhmr_logs.export.rrd import APPLICATION_ID, BodyVisual, FrameVisual, RrdWr
 from mvhmr_logs.export.runinfo import RunStats, write_run_json
 from mvhmr_logs.export.views import reproject_all
 from mvhmr_logs.ingest import IngestOptions, open_recording
+from mvhmr_logs.tta.landmarks import FACE_POINTS
 from mvhmr_logs.types import BodyTrackRow, CameraModel, Detections, FrameSet, LazyImage
 
 MIN_KEYPOINT_CONFIDENCE = 0.5
@@ -46,8 +48,16 @@ MIN_CONFIDENT_KEYPOINTS = 6  # a view "sees" the subject with at least this many
 
 
 LANDMARKS_FILE = "landmarks.json"  # the run's landmark self-calibration, reused on resume
+RIG_FILE = "rig.json"  # a self-calibrated run's recovered camera poses, reused on resume
 LOCK_FILE = ".lock"  # held by the process that owns the run
 PEOPLE_KEY = "people"  # a chunk record's people tracker state (--max-people > 1)
+RIG_SEGMENTS = tuple(  # keypoint pairs a person keeps at one distance, for the recovered rig's scale
+    (f"{side}_{a}", f"{side}_{b}")
+    for side in ("left", "right")
+    for a, b in (("shoulder", "elbow"), ("elbow", "wrist"), ("hip", "knee"), ("knee", "ankle"))
+) + (("left_shoulder", "right_shoulder"), ("left_hip", "right_hip"))
+RIG_ROUNDS = 2
+RIG_FRAMES = 32  # frame sets a self-calibrated run recovers its camera poses from
 LANDMARK_MIN_STEPS = 100  # TTA steps of the fit the calibration learns from, whatever --steps says
 
 
@@ -130,6 +140,8 @@ class Pipeline:
     ) -> None:
         self.options = options
         self.cameras = cameras
+        # self-calibrated runs: the recovered rig's reference camera, whose frame the world is
+        self.frame_label: str | None = None
         self.mode = mode
         self.device = device
         self.body_model = body_model
@@ -233,6 +245,63 @@ class Pipeline:
             apply_landmarks(self.body_model, calibration)
         return calibration
 
+    def recover_rig(self, framesets: Sequence[FrameSet]) -> Any:
+        """The cameras' extrinsics recovered from the person in ``framesets`` (a sample spread over
+        the run; geometry/rig.py) from their detections, with the backbone's single-view bodies for
+        the person's build. A second round selects the subject again with the first round's rig,
+        which undoes the left/right swaps no uncalibrated view could see, and adjusts once more.
+        Raises InputError when the sample cannot place a camera."""
+        from mvhmr_logs.detect.selection import SubjectSelector
+        from mvhmr_logs.geometry.rig import recover_rig
+
+        raw = [(fs, self.detector.detect(fs)) for fs in framesets]
+        layout = next((p[0].layout for _, d in raw for p in d.per_camera.values() if p), None)
+        if layout is None or layout not in self.body_model.layouts():
+            raise InputError(
+                f"{self.options.input}: no person in the frame sets sampled to recover the cameras from"
+            )
+        names = get_layout(layout).names
+        keep = [i for i, n in enumerate(names) if n not in FACE_POINTS]  # view-dependent guesses
+        kept = [names[i] for i in keep]
+        segments = [(kept.index(a), kept.index(b)) for a, b in RIG_SEGMENTS if a in kept and b in kept]
+        rig, bodies = None, None
+        for _ in range(RIG_ROUNDS):
+            cameras = self.cameras if rig is None else rig.apply(self.cameras)
+            selector = SubjectSelector(names)
+            chosen = [(fs, selector.update(det, cameras)) for fs, det in raw]
+            chosen = [
+                (fs, d) for fs, d in chosen if sum(_sees_subject(d.subject(c)) for c in fs.camera_names) >= 2
+            ]
+            detections = {c: np.zeros((len(chosen), len(keep), 3)) for c in self.cameras}
+            for f, (_, d) in enumerate(chosen):
+                for c in self.cameras:
+                    if _sees_subject(p := d.subject(c)):
+                        detections[c][f] = np.asarray(p.keypoints, dtype=np.float64)[keep]
+            if bodies is None:  # the build only: the first round's bodies do
+                bodies = self._body_keypoints(chosen, layout, keep)
+            rig = recover_rig(
+                self.cameras, detections, bodies, segments, self.tta_config.confidence_threshold, rig
+            )
+        return rig
+
+    def _body_keypoints(
+        self, chosen: Sequence[tuple[FrameSet, Detections]], layout: str, keep: Sequence[int]
+    ) -> dict[str, np.ndarray]:
+        """camera → ``[F, len(keep), 3]`` the backbone's single-view bodies' ``layout`` points
+        ``keep`` in that camera's frame (metres, NaN where the camera has no estimate)."""
+        bodies = {c: np.full((len(chosen), len(keep), 3), np.nan) for c in self.cameras}
+        estimates = self.backbone.estimate_batch([fs for fs, _ in chosen], [d for _, d in chosen])
+        for f, views in enumerate(estimates):
+            for est in views:
+                params = (est.global_orient, est.body_pose, est.shape, est.transl)
+                tensors = [
+                    torch.as_tensor(np.asarray(v), dtype=torch.float32, device=self.device)[None]
+                    for v in params
+                ]
+                out = self.body_model(*tensors, layouts=(layout,), vertex_ids=())
+                bodies[est.camera][f] = out.keypoints[layout][0].detach().cpu().double().numpy()[keep]
+        return bodies
+
     def _detect(
         self, framesets: Sequence[FrameSet], stats: RunStats, timer: _Timer, want_images: bool
     ) -> tuple[list[_Item], dict[int, dict[int, Detections]], dict[int, dict[str, np.ndarray]]]:
@@ -300,7 +369,10 @@ class Pipeline:
         from mvhmr_logs.tta import run_tta
         from mvhmr_logs.tta.batch import build_batch
 
-        frames = [(it.frameset.cameras, it.detections, est) for it, est in zip(items, estimates, strict=True)]
+        frames = [
+            (self._cameras_of(it.frameset), it.detections, est)
+            for it, est in zip(items, estimates, strict=True)
+        ]
         # each item holds its person first in every view: the backbone numbered them 0
         batch = build_batch(
             frames, self.body_model, view_names=sorted(self.cameras), person_id=0, device=self.device
@@ -317,6 +389,12 @@ class Pipeline:
             device=self.device,
             reference_camera=reference,
         )
+
+    def _cameras_of(self, fs: FrameSet) -> dict[str, CameraModel]:
+        """The frame set's cameras, with the recovered rig's poses in a self-calibrated run."""
+        if self.frame_label is None:
+            return dict(fs.cameras)
+        return {c: self.cameras.get(c, camera) for c, camera in fs.cameras.items()}
 
     def _rows(
         self, items: Sequence[_Item], result: Any, stats: RunStats
@@ -337,7 +415,7 @@ class Pipeline:
                     timestamp_ns=int(fs.timestamp_ns),
                     person_id=item.person_id,
                     body_model=result.body_model,
-                    frame_of_reference=result.frame_of_reference[f],
+                    frame_of_reference=self.frame_label or result.frame_of_reference[f],
                     global_orient=go,
                     body_pose=bp.reshape(-1),
                     shape=np.asarray(result.shape[f]),
@@ -384,7 +462,8 @@ class Pipeline:
                     ref = result.frame_of_reference[f]
                     for c, uv in reproject_all(self.cameras, result.joints3d[f][:coco], ref).items():
                         fitted_by_view.setdefault(c, []).append(uv)
-                    bodies.append(BodyVisual(person_id, ref, result.joints3d[f], result.vertices[f]))
+                    label = self.frame_label or ref
+                    bodies.append(BodyVisual(person_id, label, result.joints3d[f], result.vertices[f]))
             detected = {c: np.stack(v) for c, v in detected_by_view.items()}
             fitted = {c: np.stack(v) for c, v in fitted_by_view.items()}
             out.append(
@@ -501,17 +580,19 @@ def _open_run(options: ProcessOptions, owner: bool) -> _Run:
         raise InputError(f"{options.input}: no cameras found")
     device = resolve_device(options.device)
     mode = resolve_mode(options.mode, dict(rec.cameras))
-    if options.max_people > 1 and mode != "calibrated":
+    if options.max_people > 1 and mode == "calibration-free":
         raise ConfigError(
             f"--max-people {options.max_people}: telling people apart across views needs calibrated "
             f"cameras, and {options.input} runs calibration-free; use --max-people 1"
         )
     cameras = dict(rec.cameras)
-    if mode == "calibration-free":  # nothing of ours may use extrinsics then
+    if mode in ("calibration-free", "self-calibrated"):  # nothing of ours may use extrinsics then
         cameras = {
             n: dataclasses.replace(c, R_world_to_cam=None, t_world_to_cam=None) for n, c in cameras.items()
         }
-    stages = _build_stages(options, cameras, device, mode)
+    stages = _build_stages(
+        options, cameras, device, "calibration-free" if mode == "self-calibrated" else mode
+    )
     body = stages.body_model
     source = {
         "path": str(Path(options.input).resolve()),
@@ -591,6 +672,8 @@ def process_chunks(options: ProcessOptions, plan: Sequence[tuple[int, int]]) -> 
     ``options``' run, written as parts into its output folder with the landmark calibration the run's
     owner saved there (``process`` made both). Returns the rows dropped as non-finite."""
     run = _open_run(options, owner=False)
+    if run.mode == "self-calibrated":
+        _rig(run, None, run.out / RIG_FILE, True, lambda text: None)
     _landmarks(run.stages, options, run.ingest, None, run.out / LANDMARKS_FILE, True, lambda text: None)
     reading = RunStats()
     timer = _Timer(reading)
@@ -605,7 +688,7 @@ def _clear_outputs(out: Path) -> None:
         (out / f"{name}.parquet").unlink(missing_ok=True)
     for name in ("tracks.parts", "traces.parts", "run.parts"):
         shutil.rmtree(out / name, ignore_errors=True)
-    for name in ("run.rrd", LANDMARKS_FILE, "run.json"):
+    for name in ("run.rrd", LANDMARKS_FILE, RIG_FILE, "run.json"):
         (out / name).unlink(missing_ok=True)
 
 
@@ -666,9 +749,10 @@ def _process_locked(options: ProcessOptions, progress: Any, t0: float) -> Proces
         for c in finished:
             totals.merge(RunStats.from_json(c.info))
         say(f"resuming: {len(finished)} chunk(s) already done ({totals.framesets_read} frame sets)")
-    run.rrd.write_header()
     summary = rec.summary()
     total = summary.get("sync", {}).get("frame_sets")
+    rig = _rig(run, total, out / RIG_FILE, bool(finished), say) if run.mode == "self-calibrated" else None
+    run.rrd.write_header()
     if progress is not None:
         progress.start(total if isinstance(total, int) else None, done=totals.framesets_read)
 
@@ -679,6 +763,7 @@ def _process_locked(options: ProcessOptions, progress: Any, t0: float) -> Proces
 
     def status(state: str, stats: RunStats) -> dict[str, Any]:
         extra = _extra(run.mode, run.device, rec, summary, tracks, resumed_after, landmarks)
+        extra["rig"] = rig
         extra["workers"] = options.workers
         extra["rerun"].update(images=options.rrd_images, every=options.rrd_every)  # what run.rrd shows
         return write_run_json(
@@ -762,14 +847,8 @@ def _landmarks(
         apply_landmarks(stages.body_model, calibration)
         say(f"landmark calibration: the one in {path} ({len(calibration.terms)} points)")
         return {**calibration.summary(), "source": str(path)}
-    n = max(1, config.landmark_frames)
-    # evenly spread over the run (images are decoded only for the frame sets kept)
-    wanted = (
-        set(np.linspace(0, total - 1, n).round().astype(int)) if isinstance(total, int) else set(range(n))
-    )
     t0 = time.perf_counter()
-    sample = open_recording(options.input, ingest).iter_framesets()
-    framesets = [fs for i, fs in enumerate(itertools.islice(sample, max(wanted) + 1)) if i in wanted]
+    framesets = _sample(options, ingest, total, config.landmark_frames)
     calibration = stages.calibrate_landmarks(framesets, _Timer(RunStats()))
     seconds = time.perf_counter() - t0
     if calibration is None:
@@ -783,6 +862,50 @@ def _landmarks(
         f"median shift {shifts[len(shifts) // 2]:.0f} mm ({seconds:.0f} s)"
     )
     return {**calibration.summary(), "seconds": round(seconds, 2), "source": str(path)}
+
+
+def _sample(options: ProcessOptions, ingest: IngestOptions, total: Any, n: int) -> list[FrameSet]:
+    """``n`` frame sets spread evenly over the run (the first ``n`` when its length is unknown);
+    images are decoded only for the frame sets kept."""
+    n = max(1, n)
+    wanted = (
+        set(np.linspace(0, total - 1, n).round().astype(int)) if isinstance(total, int) else set(range(n))
+    )
+    sample = open_recording(options.input, ingest).iter_framesets()
+    return [fs for i, fs in enumerate(itertools.islice(sample, max(wanted) + 1)) if i in wanted]
+
+
+def _rig(run: _Run, total: Any, path: Path, resuming: bool, say: Any) -> dict[str, Any]:
+    """A self-calibrated run's camera poses (geometry/rig.py), put to use everywhere the run has
+    cameras: recovered from ``RIG_FRAMES`` frame sets spread over the run and saved to ``path``,
+    or, when resuming (or in a worker), the ones saved there. Returns what run.json reports."""
+    from mvhmr_logs.geometry.rig import Rig
+
+    t0 = time.perf_counter()
+    if resuming:
+        if not path.exists():
+            raise ConfigError(
+                f"{path} is missing: the finished chunks in {run.out} were fitted on the poses it held; "
+                "pass --overwrite to start again"
+            )
+        rig = Rig.load(path)
+        say(f"self-calibration: the camera poses in {path} (reference {rig.reference})")
+    else:
+        assert run.stages is not None
+        rig = run.stages.recover_rig(_sample(run.options, run.ingest, total, RIG_FRAMES))
+        rig.save(path)
+        errors = ", ".join(f"{c} {e:.1f}" for c, e in sorted(rig.median_error_px.items()))
+        say(
+            f"self-calibration: camera poses from {rig.frames} frame sets, world = {rig.reference}'s frame, "
+            f"median reprojection px {errors} ({time.perf_counter() - t0:.0f} s)"
+        )
+    cameras = rig.apply(run.cameras)
+    run.cameras = cameras
+    if run.stages is not None:
+        run.stages.cameras, run.stages.mode, run.stages.frame_label = cameras, "calibrated", rig.reference
+    run.rrd.cameras = cameras
+    run.rrd.reference_frame = frame_name(cameras[rig.reference])
+    return {**rig.summary(), "seconds": round(time.perf_counter() - t0, 2), "source": str(path)}
 
 
 def _extra(

@@ -16,7 +16,7 @@ from typing import Any
 from mvhmr_logs.config import TTAConfig
 from mvhmr_logs.errors import ConfigError
 
-MODES = ("auto", "calibrated", "calibration-free")
+MODES = ("auto", "calibrated", "calibration-free", "self-calibrated")
 RRD_IMAGES = ("none", "thumb", "full")
 EXECUTORS = ("processes", "ray")
 

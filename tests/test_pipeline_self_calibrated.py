@@ -1,0 +1,98 @@
+"""``process --mode self-calibrated``: the cameras' poses recovered from the person, saved, reused on
+resume, and the tracks in the reference camera's frame where they reproject onto the annotations."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+from pipeline_scene import NO_PERSON, ONE_VIEW, project, scene_options, write_scene
+
+from mvhmr_logs.geometry.rig import Rig
+from mvhmr_logs.pipeline import RIG_FILE, SimulatedCrash, process
+
+pytestmark = pytest.mark.slow
+
+FRAMES = 10
+
+
+@pytest.fixture(scope="module")
+def scene(tmp_path_factory):
+    from mvhmr_logs.body import load_body_model
+
+    path = tmp_path_factory.mktemp("selfcal") / "scene.mcap"
+    return path, write_scene(path, load_body_model("anny"), frames=FRAMES)
+
+
+def _in_reference(cameras, reference):
+    """Every true camera's (R, t) with the world moved into ``reference``'s frame."""
+    R0, t0 = cameras[reference].R_world_to_cam, cameras[reference].t_world_to_cam
+    return {
+        n: (c.R_world_to_cam @ R0.T, c.t_world_to_cam - c.R_world_to_cam @ R0.T @ t0)
+        for n, c in cameras.items()
+    }
+
+
+def test_self_calibrated_run_recovers_the_rig_and_tracks_in_its_reference_frame(scene, tmp_path) -> None:
+    path, truth = scene
+    out = tmp_path / "run"
+    result = process(scene_options(path, out, mode="self-calibrated", batch_frames=4))
+    rig = Rig.load(out / RIG_FILE)
+    cameras = truth["cameras"]
+    for name, (R_true, t_true) in _in_reference(cameras, rig.reference).items():
+        angle = np.degrees(np.arccos(np.clip((np.trace(R_true.T @ rig.rotations[name]) - 1) / 2, -1, 1)))
+        assert angle < 1.0, name
+        centre, centre_true = (
+            -R.T @ t for R, t in ((rig.rotations[name], rig.translations[name]), (R_true, t_true))
+        )
+        # metric through the fitted body's build: within 10 % of the camera's distance from the reference
+        assert np.linalg.norm(centre - centre_true) <= 0.1 * np.linalg.norm(centre_true) + 1e-6, name
+    info = json.loads((out / "run.json").read_text())
+    assert info["mode"] == "self-calibrated" and info["rig"]["reference"] == rig.reference
+    rows = pq.read_table(out / "tracks.parquet").to_pylist()
+    assert {r["frame_of_reference"] for r in rows} == {rig.reference}
+    assert sorted(r["frame_index"] for r in rows) == [
+        f for f in range(FRAMES) if f not in (NO_PERSON, ONE_VIEW)
+    ]
+    # the reference camera's frame → the true world: the tracks reproject onto the annotations there
+    R0, t0 = cameras[rig.reference].R_world_to_cam, cameras[rig.reference].t_world_to_cam
+    errors = []
+    for row in rows:
+        world = (np.asarray(row["joints3d"][:17]) - t0) @ R0
+        for cam in cameras.values():
+            errors.append(
+                np.linalg.norm(
+                    project(cam, world) - project(cam, truth["coco17"][row["frame_index"]]), axis=1
+                )
+            )
+    assert np.median(errors) < 6.0
+    assert result.run["rows"] == len(rows)
+
+
+def test_self_calibrated_run_resumes_on_its_saved_rig(scene, tmp_path) -> None:
+    path, _ = scene
+    whole, parts = tmp_path / "whole", tmp_path / "parts"
+    process(scene_options(path, whole, mode="self-calibrated", batch_frames=4))
+    with pytest.raises(SimulatedCrash):
+        process(scene_options(path, parts, mode="self-calibrated", batch_frames=4, fail_after_chunks=1))
+    saved = (parts / RIG_FILE).read_text()
+    messages = []
+
+    class Recorder:
+        def start(self, total, done=0): ...
+        def advance(self, n, info=""): ...
+        def stop(self): ...
+        def message(self, text):
+            messages.append(text)
+
+    process(scene_options(path, parts, mode="self-calibrated", batch_frames=4), progress=Recorder())
+    assert (parts / RIG_FILE).read_text() == saved
+    assert any(m.startswith("self-calibration: the camera poses in") for m in messages)
+    a = pq.read_table(whole / "tracks.parquet").to_pandas()
+    b = pq.read_table(parts / "tracks.parquet").to_pandas()
+    assert a.drop(columns=["joints3d"]).astype(str).equals(b.drop(columns=["joints3d"]).astype(str))
+    np.testing.assert_allclose(
+        np.stack(a.joints3d.map(np.stack)), np.stack(b.joints3d.map(np.stack)), atol=1e-6
+    )
