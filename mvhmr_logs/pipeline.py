@@ -252,7 +252,7 @@ class Pipeline:
         which undoes the left/right swaps no uncalibrated view could see, and adjusts once more.
         Raises InputError when the sample cannot place a camera."""
         from mvhmr_logs.detect.selection import SubjectSelector
-        from mvhmr_logs.geometry.rig import recover_rig
+        from mvhmr_logs.geometry.rig import recover_rig, segment_lengths
 
         raw = [(fs, self.detector.detect(fs)) for fs in framesets]
         layout = next((p[0].layout for _, d in raw for p in d.per_camera.values() if p), None)
@@ -264,7 +264,7 @@ class Pipeline:
         keep = [i for i, n in enumerate(names) if n not in FACE_POINTS]  # view-dependent guesses
         kept = [names[i] for i in keep]
         segments = [(kept.index(a), kept.index(b)) for a, b in RIG_SEGMENTS if a in kept and b in kept]
-        rig, bodies = None, None
+        rig, lengths = None, None
         for _ in range(RIG_ROUNDS):
             cameras = self.cameras if rig is None else rig.apply(self.cameras)
             selector = SubjectSelector(names)
@@ -277,10 +277,10 @@ class Pipeline:
                 for c in self.cameras:
                     if _sees_subject(p := d.subject(c)):
                         detections[c][f] = np.asarray(p.keypoints, dtype=np.float64)[keep]
-            if bodies is None:  # the build only: the first round's bodies do
-                bodies = self._body_keypoints(chosen, layout, keep)
+            if lengths is None:  # the person's build, from the first round's single-view bodies
+                lengths = segment_lengths(self._body_keypoints(chosen, layout, keep), segments)
             rig = recover_rig(
-                self.cameras, detections, bodies, segments, self.tta_config.confidence_threshold, rig
+                self.cameras, detections, segments, lengths, self.tta_config.confidence_threshold, rig
             )
         return rig
 

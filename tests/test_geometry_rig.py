@@ -9,7 +9,7 @@ import pytest
 
 from mvhmr_logs.errors import InputError
 from mvhmr_logs.eval.rigs import make_rig
-from mvhmr_logs.geometry.rig import Rig, initial_rig, recover_rig
+from mvhmr_logs.geometry.rig import Rig, initial_rig, recover_rig, segment_lengths
 
 FRAMES, POINTS = 30, 17
 SEGMENTS = [(0, 1), (2, 3), (4, 5), (6, 7), (8, 9)]  # the cloud is rigid: any pair keeps its length
@@ -63,7 +63,7 @@ def test_recovered_rig_matches_the_true_one() -> None:
     uncalibrated = {
         n: dataclasses.replace(c, R_world_to_cam=None, t_world_to_cam=None) for n, c in cameras.items()
     }
-    rig = recover_rig(uncalibrated, detections, bodies, SEGMENTS)
+    rig = recover_rig(uncalibrated, detections, SEGMENTS, segment_lengths(bodies, SEGMENTS))
     truth = _relative_to(rig.reference, cameras)
     initial = initial_rig(uncalibrated, detections, 0.5)
     for name in cameras:
@@ -84,7 +84,7 @@ def test_recovered_rig_matches_the_true_one() -> None:
 
 def test_rig_round_trips_through_json(tmp_path) -> None:
     cameras, detections, bodies = _scene(seed=2)
-    rig = recover_rig(cameras, detections, bodies, SEGMENTS)
+    rig = recover_rig(cameras, detections, SEGMENTS, segment_lengths(bodies, SEGMENTS))
     rig.save(tmp_path / "rig.json")
     back = Rig.load(tmp_path / "rig.json")
     assert back.reference == rig.reference and back.frames == FRAMES
@@ -97,4 +97,4 @@ def test_a_camera_that_barely_sees_the_person_is_named() -> None:
     cameras, detections, bodies = _scene(seed=3)
     detections["cam04"][1:, :, 2] = 0.0  # one frame of 17 points: too few to place it
     with pytest.raises(InputError, match="cam04"):
-        recover_rig(cameras, detections, bodies, SEGMENTS)
+        recover_rig(cameras, detections, SEGMENTS, segment_lengths(bodies, SEGMENTS))

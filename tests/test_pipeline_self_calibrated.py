@@ -26,6 +26,13 @@ def scene(tmp_path_factory):
     return path, write_scene(path, load_body_model("anny"), frames=FRAMES)
 
 
+@pytest.fixture(scope="module")
+def whole(scene, tmp_path_factory):
+    """An uninterrupted self-calibrated run of the scene: (its folder, what process returned)."""
+    out = tmp_path_factory.mktemp("selfcal_whole") / "run"
+    return out, process(scene_options(scene[0], out, mode="self-calibrated", batch_frames=4))
+
+
 def _in_reference(cameras, reference):
     """Every true camera's (R, t) with the world moved into ``reference``'s frame."""
     R0, t0 = cameras[reference].R_world_to_cam, cameras[reference].t_world_to_cam
@@ -35,10 +42,9 @@ def _in_reference(cameras, reference):
     }
 
 
-def test_self_calibrated_run_recovers_the_rig_and_tracks_in_its_reference_frame(scene, tmp_path) -> None:
-    path, truth = scene
-    out = tmp_path / "run"
-    result = process(scene_options(path, out, mode="self-calibrated", batch_frames=4))
+def test_self_calibrated_run_recovers_the_rig_and_tracks_in_its_reference_frame(scene, whole) -> None:
+    _, truth = scene
+    out, result = whole
     rig = Rig.load(out / RIG_FILE)
     cameras = truth["cameras"]
     for name, (R_true, t_true) in _in_reference(cameras, rig.reference).items():
@@ -71,10 +77,9 @@ def test_self_calibrated_run_recovers_the_rig_and_tracks_in_its_reference_frame(
     assert result.run["rows"] == len(rows)
 
 
-def test_self_calibrated_run_resumes_on_its_saved_rig(scene, tmp_path) -> None:
+def test_self_calibrated_run_resumes_on_its_saved_rig(scene, whole, tmp_path) -> None:
     path, _ = scene
-    whole, parts = tmp_path / "whole", tmp_path / "parts"
-    process(scene_options(path, whole, mode="self-calibrated", batch_frames=4))
+    parts = tmp_path / "parts"
     with pytest.raises(SimulatedCrash):
         process(scene_options(path, parts, mode="self-calibrated", batch_frames=4, fail_after_chunks=1))
     saved = (parts / RIG_FILE).read_text()
@@ -90,7 +95,7 @@ def test_self_calibrated_run_resumes_on_its_saved_rig(scene, tmp_path) -> None:
     process(scene_options(path, parts, mode="self-calibrated", batch_frames=4), progress=Recorder())
     assert (parts / RIG_FILE).read_text() == saved
     assert any(m.startswith("self-calibration: the camera poses in") for m in messages)
-    a = pq.read_table(whole / "tracks.parquet").to_pandas()
+    a = pq.read_table(whole[0] / "tracks.parquet").to_pandas()
     b = pq.read_table(parts / "tracks.parquet").to_pandas()
     assert a.drop(columns=["joints3d"]).astype(str).equals(b.drop(columns=["joints3d"]).astype(str))
     np.testing.assert_allclose(

@@ -329,24 +329,22 @@ def metric_scale(points: np.ndarray, segments: Sequence[tuple[int, int]], length
 def recover_rig(
     cameras: Mapping[str, CameraModel],
     detections: Mapping[str, np.ndarray],
-    body_points: Mapping[str, np.ndarray],
     segments: Sequence[tuple[int, int]],
+    lengths: np.ndarray,
     min_confidence: float = 0.5,
     initial: Rig | None = None,
 ) -> Rig:
-    """The rig's extrinsics from a person (the module's three steps).
+    """The rig's extrinsics from a person (the module's two steps).
 
-    ``detections`` camera → ``[F, K, 3]`` pixels (distorted) and confidence, NaN or confidence 0
-    where unseen; ``body_points`` camera → ``[F, K, 3]`` the single-view bodies' same keypoints in
-    that camera's frame (metres, NaN where absent); ``segments`` pairs of keypoint indices a
-    person's build keeps at one distance (upper arm, thigh, shoulder width, ...). ``initial``: a
-    rig to start the adjustment from (its reference kept) instead of step 1.
+    ``detections`` camera → ``[F, K, 3]`` pixels (distorted) and confidence, confidence 0 where
+    unseen; ``segments`` pairs of keypoint indices the person keeps at one distance, ``lengths``
+    (metres, NaN: unknown) that distance (``segment_lengths`` of single-view bodies gives it).
+    ``initial``: a rig to start the adjustment from (its reference kept) instead of step 1.
     """
     if len(detections) < 2:
         raise InputError("recovering a rig needs at least two cameras that see the person")
     names = sorted(detections)
     F, K = np.asarray(detections[names[0]]).shape[:2]
-    lengths = segment_lengths(body_points, segments)
     if initial is None:
         reference, R, t = initial_rig(cameras, detections, min_confidence)
         uv, ok, intrinsics = _observations(cameras, detections, min_confidence)
