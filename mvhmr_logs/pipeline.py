@@ -580,10 +580,11 @@ def _open_run(options: ProcessOptions, owner: bool) -> _Run:
         raise InputError(f"{options.input}: no cameras found")
     device = resolve_device(options.device)
     mode = resolve_mode(options.mode, dict(rec.cameras))
-    if options.max_people > 1 and mode == "calibration-free":
+    if options.max_people > 1 and mode != "calibrated":
+        # self-calibrated too: the rig's first round cannot tell people apart across views either
         raise ConfigError(
             f"--max-people {options.max_people}: telling people apart across views needs calibrated "
-            f"cameras, and {options.input} runs calibration-free; use --max-people 1"
+            f"cameras, and {options.input} runs {mode}; use --max-people 1"
         )
     cameras = dict(rec.cameras)
     if mode in ("calibration-free", "self-calibrated"):  # nothing of ours may use extrinsics then

@@ -105,7 +105,8 @@ def test_interrupted_run_resumes_with_the_same_people(scene, run, tmp_path) -> N
 
 def test_several_people_need_calibration_and_one_process(scene, tmp_path) -> None:
     path, _ = scene
-    with pytest.raises(ConfigError, match="calibration-free"):
-        process(scene_options(path, tmp_path, max_people=2, mode="calibration-free"))
+    for mode in ("calibration-free", "self-calibrated"):
+        with pytest.raises(ConfigError, match=f"runs {mode}"):
+            process(scene_options(path, tmp_path, max_people=2, mode=mode))
     with pytest.raises(ConfigError, match="drop --workers"):
         ProcessOptions(input=path, out_dir=tmp_path, max_people=2, workers=2)
