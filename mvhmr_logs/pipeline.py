@@ -247,12 +247,12 @@ class Pipeline:
 
     def recover_rig(self, framesets: Sequence[FrameSet]) -> Any:
         """The cameras' extrinsics recovered from the person in ``framesets`` (a sample spread over
-        the run; geometry/rig.py) from their detections, with the backbone's single-view bodies for
+        the run; detect/rig.py) from their detections, with the backbone's single-view bodies for
         the person's build. A second round selects the subject again with the first round's rig,
         which undoes the left/right swaps no uncalibrated view could see, and adjusts once more.
         Raises InputError when the sample cannot place a camera."""
+        from mvhmr_logs.detect.rig import recover_rig, segment_lengths
         from mvhmr_logs.detect.selection import SubjectSelector
-        from mvhmr_logs.geometry.rig import recover_rig, segment_lengths
 
         raw = [(fs, self.detector.detect(fs)) for fs in framesets]
         layout = next((p[0].layout for _, d in raw for p in d.per_camera.values() if p), None)
@@ -877,10 +877,10 @@ def _sample(options: ProcessOptions, ingest: IngestOptions, total: Any, n: int) 
 
 
 def _rig(run: _Run, total: Any, path: Path, resuming: bool, say: Any) -> dict[str, Any]:
-    """A self-calibrated run's camera poses (geometry/rig.py), put to use everywhere the run has
+    """A self-calibrated run's camera poses (detect/rig.py), put to use everywhere the run has
     cameras: recovered from ``RIG_FRAMES`` frame sets spread over the run and saved to ``path``,
     or, when resuming (or in a worker), the ones saved there. Returns what run.json reports."""
-    from mvhmr_logs.geometry.rig import Rig
+    from mvhmr_logs.detect.rig import Rig
 
     t0 = time.perf_counter()
     if resuming:

@@ -10,7 +10,7 @@ import pyarrow.parquet as pq
 import pytest
 from pipeline_scene import NO_PERSON, ONE_VIEW, project, scene_options, write_scene
 
-from mvhmr_logs.geometry.rig import Rig
+from mvhmr_logs.detect.rig import Rig
 from mvhmr_logs.pipeline import RIG_FILE, SimulatedCrash, process
 
 pytestmark = pytest.mark.slow

@@ -16,6 +16,10 @@ in that camera's frame (metres, NaN where absent), which gives the person's buil
    segments keep the bodies' lengths (``LENGTH_PX_PER_M``), by ``scipy.optimize.least_squares``
    with an analytic sparse Jacobian.
 
+Why in detect/ rather than geometry/: it needs OpenCV's essential-matrix and PnP solvers, and the
+geometry room stays free of image libraries; like the subject selection here, it reasons about
+cameras from keypoint detections.
+
 The world frame is the reference camera's (OpenCV axes, metres). Angles come from the detections;
 the scale from the bodies' build, so the rig is as metric as a single-view fit's idea of the
 person's size (a body fitted 5 % too small gives a rig 5 % too small; reprojections do not change).

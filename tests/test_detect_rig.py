@@ -1,4 +1,4 @@
-"""Recovering a rig's extrinsics from the person it films (geometry/rig.py)."""
+"""Recovering a rig's extrinsics from the person it films (detect/rig.py)."""
 
 from __future__ import annotations
 
@@ -7,9 +7,9 @@ import dataclasses
 import numpy as np
 import pytest
 
+from mvhmr_logs.detect.rig import Rig, initial_rig, recover_rig, segment_lengths
 from mvhmr_logs.errors import InputError
 from mvhmr_logs.eval.rigs import make_rig
-from mvhmr_logs.geometry.rig import Rig, initial_rig, recover_rig, segment_lengths
 
 FRAMES, POINTS = 30, 17
 SEGMENTS = [(0, 1), (2, 3), (4, 5), (6, 7), (8, 9)]  # the cloud is rigid: any pair keeps its length
