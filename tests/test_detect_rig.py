@@ -7,7 +7,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from mvhmr_logs.detect.rig import Rig, initial_rig, recover_rig, segment_lengths
+from mvhmr_logs.detect.rig import Rig, initial_rig, poses_in_frame_of, recover_rig, segment_lengths
 from mvhmr_logs.errors import InputError
 from mvhmr_logs.eval.rigs import make_rig
 
@@ -45,15 +45,6 @@ def _scene(seed: int, depth_error: float = 0.05, pixel_noise: float = 1.0):
     return cameras, detections, bodies
 
 
-def _relative_to(reference, cameras):
-    """Each camera's (R, t) with the world moved into ``reference``'s camera frame."""
-    R0, t0 = cameras[reference].R_world_to_cam, cameras[reference].t_world_to_cam
-    return {
-        n: (c.R_world_to_cam @ R0.T, c.t_world_to_cam - c.R_world_to_cam @ R0.T @ t0)
-        for n, c in cameras.items()
-    }
-
-
 def _angle_deg(Ra: np.ndarray, Rb: np.ndarray) -> float:
     return float(np.degrees(np.arccos(np.clip((np.trace(Ra.T @ Rb) - 1) / 2, -1, 1))))
 
@@ -64,7 +55,7 @@ def test_recovered_rig_matches_the_true_one() -> None:
         n: dataclasses.replace(c, R_world_to_cam=None, t_world_to_cam=None) for n, c in cameras.items()
     }
     rig = recover_rig(uncalibrated, detections, SEGMENTS, segment_lengths(bodies, SEGMENTS))
-    truth = _relative_to(rig.reference, cameras)
+    truth = poses_in_frame_of(cameras, rig.reference)
     initial = initial_rig(uncalibrated, detections, 0.5)
     for name in cameras:
         R_true, t_true = truth[name]

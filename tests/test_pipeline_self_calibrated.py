@@ -10,7 +10,7 @@ import pyarrow.parquet as pq
 import pytest
 from pipeline_scene import NO_PERSON, ONE_VIEW, project, scene_options, write_scene
 
-from mvhmr_logs.detect.rig import Rig
+from mvhmr_logs.detect.rig import Rig, poses_in_frame_of
 from mvhmr_logs.pipeline import RIG_FILE, SimulatedCrash, process
 
 pytestmark = pytest.mark.slow
@@ -33,21 +33,12 @@ def whole(scene, tmp_path_factory):
     return out, process(scene_options(scene[0], out, mode="self-calibrated", batch_frames=4))
 
 
-def _in_reference(cameras, reference):
-    """Every true camera's (R, t) with the world moved into ``reference``'s frame."""
-    R0, t0 = cameras[reference].R_world_to_cam, cameras[reference].t_world_to_cam
-    return {
-        n: (c.R_world_to_cam @ R0.T, c.t_world_to_cam - c.R_world_to_cam @ R0.T @ t0)
-        for n, c in cameras.items()
-    }
-
-
 def test_self_calibrated_run_recovers_the_rig_and_tracks_in_its_reference_frame(scene, whole) -> None:
     _, truth = scene
     out, result = whole
     rig = Rig.load(out / RIG_FILE)
     cameras = truth["cameras"]
-    for name, (R_true, t_true) in _in_reference(cameras, rig.reference).items():
+    for name, (R_true, t_true) in poses_in_frame_of(cameras, rig.reference).items():
         angle = np.degrees(np.arccos(np.clip((np.trace(R_true.T @ rig.rotations[name]) - 1) / 2, -1, 1)))
         assert angle < 1.0, name
         centre, centre_true = (

@@ -23,7 +23,7 @@ import numpy as np
 import pyarrow.parquet as pq
 import torch
 
-from mvhmr_logs.detect.rig import Rig
+from mvhmr_logs.detect.rig import Rig, poses_in_frame_of
 from mvhmr_logs.export.options import ProcessOptions
 from mvhmr_logs.geometry.procrustes import similarity_procrustes
 from mvhmr_logs.ingest import IngestOptions, open_recording
@@ -32,11 +32,8 @@ from mvhmr_logs.pipeline import RIG_FILE, process
 
 def compare_rigs(rig: Rig, cameras: dict) -> dict:
     """Per camera: rotation error (deg), centre error (m) as recovered and after the best common scale."""
-    R0, t0 = cameras[rig.reference].R_world_to_cam, cameras[rig.reference].t_world_to_cam
     true_centres, centres, angles = {}, {}, {}
-    for name, cam in cameras.items():
-        R_true = cam.R_world_to_cam @ R0.T
-        t_true = cam.t_world_to_cam - R_true @ t0
+    for name, (R_true, t_true) in poses_in_frame_of(cameras, rig.reference).items():
         cos = (np.trace(R_true.T @ rig.rotations[name]) - 1) / 2
         angles[name] = float(np.degrees(np.arccos(np.clip(cos, -1, 1))))
         true_centres[name] = -R_true.T @ t_true

@@ -118,6 +118,18 @@ class Rig:
         )
 
 
+def poses_in_frame_of(
+    cameras: Mapping[str, CameraModel], reference: str
+) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Calibrated ``cameras``' (R, t) with the world moved into ``reference``'s camera frame: the
+    poses a recovered rig with that reference should have (up to its scale)."""
+    R0, t0 = cameras[reference].R_world_to_cam, cameras[reference].t_world_to_cam
+    return {
+        n: (c.R_world_to_cam @ R0.T, c.t_world_to_cam - c.R_world_to_cam @ R0.T @ t0)
+        for n, c in cameras.items()
+    }
+
+
 def initial_rig(
     cameras: Mapping[str, CameraModel], detections: Mapping[str, np.ndarray], min_confidence: float
 ) -> tuple[str, dict[str, np.ndarray], dict[str, np.ndarray]]:
