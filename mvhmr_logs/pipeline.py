@@ -291,15 +291,19 @@ class Pipeline:
         ``keep`` in that camera's frame (metres, NaN where the camera has no estimate)."""
         bodies = {c: np.full((len(chosen), len(keep), 3), np.nan) for c in self.cameras}
         estimates = self.backbone.estimate_batch([fs for fs, _ in chosen], [d for _, d in chosen])
-        for f, views in enumerate(estimates):
-            for est in views:
-                params = (est.global_orient, est.body_pose, est.shape, est.transl)
-                tensors = [
-                    torch.as_tensor(np.asarray(v), dtype=torch.float32, device=self.device)[None]
-                    for v in params
-                ]
-                out = self.body_model(*tensors, layouts=(layout,), vertex_ids=())
-                bodies[est.camera][f] = out.keypoints[layout][0].detach().cpu().double().numpy()[keep]
+        slots = [(f, est) for f, views in enumerate(estimates) for est in views]
+        if not slots:
+            return bodies
+        params = [  # every (frame, view) estimate posed in one batch
+            torch.as_tensor(
+                np.stack([np.asarray(getattr(est, name)) for _, est in slots]), dtype=torch.float32
+            )
+            for name in ("global_orient", "body_pose", "shape", "transl")
+        ]
+        out = self.body_model(*(p.to(self.device) for p in params), layouts=(layout,), vertex_ids=())
+        points = out.keypoints[layout].detach().cpu().double().numpy()[:, keep]
+        for (f, est), p in zip(slots, points, strict=True):
+            bodies[est.camera][f] = p
         return bodies
 
     def _detect(
