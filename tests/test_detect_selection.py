@@ -246,3 +246,42 @@ def test_uncalibrated_views_check_each_others_sides_from_the_first_frame() -> No
         out = selector.update(det, _uncalibrated(cameras))
         np.testing.assert_allclose(out.subject("cam03").keypoints, true_views["cam03"].keypoints, atol=1e-9)
     assert selector.stats.swaps_by_camera == {"cam03": 3}
+
+
+def _symmetric_stance(frames: int, noise_m: float, seed: int = 0):
+    """A body standing with arms and legs at its sides (its mirror image is itself), seen by the ring
+    without calibration: exact 2D keypoints, world landmarks with ``noise_m`` of per-view noise."""
+    rng = np.random.default_rng(seed)
+    points = np.array([(0.1, 0.0, 1.62) if n == "nose" else
+                       (0.09, 0.025 if n.endswith("left") else -0.025, 1.57) if n.startswith("mouth_") else
+                       np.multiply(_HALF[n.split("_", 1)[1]], (1, 1 if n.startswith("left") else -1, 1))
+                       for n in NAMES])
+    cameras = ring_cameras()
+    dets = []
+    for f in range(frames):
+        per_camera = {}
+        for name, camera in cameras.items():
+            person = view_of(points, camera, 1)
+            noisy = person.world_landmarks_m + rng.normal(0.0, noise_m, person.world_landmarks_m.shape)
+            per_camera[name] = (dataclasses.replace(person, world_landmarks_m=noisy),)
+        dets.append(Detections(f, per_camera))
+    return _uncalibrated(cameras), dets
+
+
+def test_uncalibrated_views_keep_the_detectors_sides_when_shapes_cannot_tell() -> None:
+    """A mirror image nearly equal to the body (a symmetric stance; a gait's double support) leaves
+    the labellings' shape costs within the landmarks' noise: the detector's own labels stand."""
+    from mvhmr_logs.detect.selection import SelectionConfig
+
+    cameras, dets = _symmetric_stance(frames=20, noise_m=0.02)
+    selector = SubjectSelector(NAMES)
+    for det in dets:
+        out = selector.update(det, cameras)
+        for name in cameras:
+            np.testing.assert_array_equal(out.subject(name).keypoints, det.subject(name).keypoints)
+    assert selector.stats.swaps_corrected == 0
+    # without the margin the noise decides, and views get mirrored
+    loose = SubjectSelector(NAMES, SelectionConfig(shape_margin_m=0.0))
+    for det in dets:
+        loose.update(det, cameras)
+    assert loose.stats.swaps_corrected > 0

@@ -185,6 +185,8 @@ class SelectionConfig:
     shape_history_m: float = 0.15        # uncalibrated views: metres of shape residual per unit history cost
     part_gain: float = 0.7               # calibrated: mirror one part when the residual drops below this ×
     swap_margin: float = 0.02            # uncalibrated: the mirrored labelling must win by this much
+    shape_margin_m: float = 0.04         # uncalibrated views: shape residual (m) a view pair must gain per
+                                         # view of it mirrored against the detector's labels
 
 
 @dataclass
@@ -527,7 +529,15 @@ class SubjectSelector:
         labelling is scored by the rigid-alignment residual summed over view
         pairs plus each view's recent-history cost (which also settles a
         labelling against its all-mirrored twin, equal in shape); with no
-        history, fewer mirrored views win.
+        history, fewer mirrored views win. Each view pair a labelling
+        mirrors (one view of it or both) against the detector's labels costs
+        ``shape_margin_m``: a gait's mirror image is nearly the same body
+        (the left leg forward becomes the right one forward), so a small
+        shape gain is noise. On the shared recording a view BlazePose
+        mirrored gains 0.10-0.14 m per pair with it; on a rendered gait
+        (``mvhmr-logs demo``, BlazePose right in every view) a labelling
+        mirroring two views won by about 0.01 m per pair, and the history then
+        carried every view mirrored.
         """
         views = [v for v, p in picks.items() if p.world_landmarks_m is not None]
         if len(views) < 2 or len(views) > 9:
@@ -554,7 +564,8 @@ class SubjectSelector:
             if memory is not None:
                 history[i] = [self._view_cost(options[v][flag], memory) for flag in (0, 1)]
         combos = np.array(list(itertools.product((0, 1), repeat=len(views))))
-        cost = np.array([sum(err[k, c[a], c[b]] for k, (a, b) in enumerate(pairs))
+        cost = np.array([sum(err[k, c[a], c[b]] + self.config.shape_margin_m * (c[a] | c[b])
+                             for k, (a, b) in enumerate(pairs))
                          + self.config.shape_history_m * history[np.arange(len(views)), c].sum()
                          + 1e-6 * c.sum() for c in combos])
         choice = combos[int(np.argmin(cost))]
