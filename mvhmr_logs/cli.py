@@ -97,6 +97,9 @@ def process_cmd(
     max_people: int = typer.Option(
         None, "--max-people", help="People to track, each under its own person id (calibrated; default 1)."
     ),
+    subject_height: float = typer.Option(
+        None, "--subject-height", help="The person's height (m): the scale of a self-calibrated rig."
+    ),
     body_model: str = typer.Option(None, "--body-model", help="anny (default) | smpl."),
     smpl_model: str = typer.Option(None, "--smpl-model", help="Your SMPL model file."),
     device: str = typer.Option(None, "--device", help="auto (default: CUDA when available) | cpu | cuda."),
@@ -119,7 +122,8 @@ def process_cmd(
     flags = {"out_dir": out, "mode": mode, "cameras": cameras, "start_s": start, "end_s": end, "every": every,
              "min_views": min_views, "steps": steps, "backbone": backbone, "checkpoint": checkpoint,
              "detector": detector, "detector_weights": detector_weights, "models_dir": models_dir,
-             "max_people": max_people, "body_model": body_model, "smpl_model": smpl_model, "device": device,
+             "max_people": max_people, "subject_height_m": subject_height, "body_model": body_model,
+             "smpl_model": smpl_model, "device": device,
              "batch_frames": batch_frames, "rrd_images": rrd_images, "rrd_every": rrd_every,
              "overwrite": overwrite, "quiet": quiet, "workers": workers, "executor": executor,
              "ray_address": ray_address, "worker_threads": worker_threads}

@@ -278,7 +278,10 @@ class Pipeline:
                     if _sees_subject(p := d.subject(c)):
                         detections[c][f] = np.asarray(p.keypoints, dtype=np.float64)[keep]
             if lengths is None:  # the person's build, from the first round's single-view bodies
-                lengths = segment_lengths(self._body_keypoints(chosen, layout, keep), segments)
+                bodies, heights = self._body_keypoints(chosen, layout, keep)
+                lengths = segment_lengths(bodies, segments)
+                if self.options.subject_height_m is not None and heights.size:
+                    lengths = lengths * (self.options.subject_height_m / float(np.median(heights)))
             rig = recover_rig(
                 self.cameras, detections, segments, lengths, self.tta_config.confidence_threshold, rig
             )
@@ -286,14 +289,15 @@ class Pipeline:
 
     def _body_keypoints(
         self, chosen: Sequence[tuple[FrameSet, Detections]], layout: str, keep: Sequence[int]
-    ) -> dict[str, np.ndarray]:
+    ) -> tuple[dict[str, np.ndarray], np.ndarray]:
         """camera → ``[F, len(keep), 3]`` the backbone's single-view bodies' ``layout`` points
-        ``keep`` in that camera's frame (metres, NaN where the camera has no estimate)."""
+        ``keep`` in that camera's frame (metres, NaN where the camera has no estimate), and every
+        body's standing height (metres)."""
         bodies = {c: np.full((len(chosen), len(keep), 3), np.nan) for c in self.cameras}
         estimates = self.backbone.estimate_batch([fs for fs, _ in chosen], [d for _, d in chosen])
         slots = [(f, est) for f, views in enumerate(estimates) for est in views]
         if not slots:
-            return bodies
+            return bodies, np.zeros(0)
         params = [  # every (frame, view) estimate posed in one batch
             torch.as_tensor(
                 np.stack([np.asarray(getattr(est, name)) for _, est in slots]), dtype=torch.float32
@@ -304,7 +308,8 @@ class Pipeline:
         points = out.keypoints[layout].detach().cpu().double().numpy()[:, keep]
         for (f, est), p in zip(slots, points, strict=True):
             bodies[est.camera][f] = p
-        return bodies
+        heights = self.body_model.standing_height(params[2].to(self.device)).detach().cpu().double().numpy()
+        return bodies, heights
 
     def _detect(
         self, framesets: Sequence[FrameSet], stats: RunStats, timer: _Timer, want_images: bool
@@ -584,6 +589,11 @@ def _open_run(options: ProcessOptions, owner: bool) -> _Run:
         raise InputError(f"{options.input}: no cameras found")
     device = resolve_device(options.device)
     mode = resolve_mode(options.mode, dict(rec.cameras))
+    if options.subject_height_m is not None and mode != "self-calibrated":
+        raise ConfigError(
+            f"--subject-height gives a self-calibrated rig its scale, and {options.input} runs {mode}; "
+            "drop it or use --mode self-calibrated"
+        )
     if options.max_people > 1 and mode != "calibrated":
         # self-calibrated too: the rig's first round cannot tell people apart across views either
         raise ConfigError(

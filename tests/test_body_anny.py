@@ -219,3 +219,18 @@ def test_pickle_round_trip_keeps_cached_plans_working(anny_body, gen: torch.Gene
     clone = pickle.loads(pickle.dumps(anny_body))
     out = clone(**p, layouts=["coco17"])
     assert out.vertices.shape == ref.vertices.shape and torch.allclose(out.vertices, ref.vertices)
+
+
+def test_standing_height_follows_the_height_phenotype(anny_body) -> None:
+    shape = torch.zeros(3, anny_body.shape_dim)
+    column = ANNY_SHAPE_NAMES.index("height")
+    shape[1, column], shape[2, column] = -0.5, 0.5
+    heights = anny_body.standing_height(shape)
+    # the rest pose stands along the body's y axis: its skin's y extent, up to the nose's lean forward
+    p = anny_body.zero_params(1)
+    rest = anny_body(p["global_orient"], p["body_pose"], shape[:1], p["transl"]).vertices[0]
+    extent = rest[:, 1].max() - rest[:, 1].min()
+    assert abs(float(heights[0]) - float(extent)) < 0.005
+    assert 1.5 < float(heights[0]) < 2.0
+    assert float(heights[1]) < float(heights[0]) < float(heights[2])
+    torch.testing.assert_close(anny_body.standing_height(shape[2:]), heights[2:])

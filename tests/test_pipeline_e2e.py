@@ -285,3 +285,13 @@ def test_cli_process_resumes_nothing_when_complete_and_rejects_bad_flags(scene, 
         "--min-views",
     ):
         assert flag in helptext, flag
+
+
+def test_subject_height_is_metres_and_for_self_calibrated_runs_only(scene, tmp_path) -> None:
+    cfg = tmp_path / "run.toml"
+    cfg.write_text('mode = "self-calibrated"\nsubject-height = 1.72\n')
+    assert load_options(tmp_path / "x.mcap", {}, cfg).subject_height_m == 1.72
+    with pytest.raises(ConfigError, match="--subject-height is in metres"):
+        load_options(tmp_path / "x.mcap", {"subject_height_m": 172.0})
+    with pytest.raises(ConfigError, match="--subject-height gives a self-calibrated rig its scale"):
+        process(scene_options(scene[0], tmp_path / "out", subject_height_m=1.72))  # a calibrated scene

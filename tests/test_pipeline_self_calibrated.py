@@ -92,3 +92,19 @@ def test_self_calibrated_run_resumes_on_its_saved_rig(scene, whole, tmp_path) ->
     np.testing.assert_allclose(
         np.stack(a.joints3d.map(np.stack)), np.stack(b.joints3d.map(np.stack)), atol=1e-6
     )
+
+
+def test_subject_height_sets_the_rigs_scale(scene, anny_body, tmp_path) -> None:
+    """Told a height 15 % above the scene body's, the rig comes out 15 % larger than the truth."""
+    import torch
+
+    path, truth = scene
+    height = 1.15 * float(anny_body.standing_height(torch.zeros(1, anny_body.shape_dim))[0])
+    out = tmp_path / "run"
+    process(scene_options(path, out, mode="self-calibrated", batch_frames=FRAMES, subject_height_m=height))
+    rig = Rig.load(out / RIG_FILE)
+    for name, (R_true, t_true) in poses_in_frame_of(truth["cameras"], rig.reference).items():
+        if name == rig.reference:
+            continue
+        centre = -rig.rotations[name].T @ rig.translations[name]
+        assert np.linalg.norm(centre) / np.linalg.norm(-R_true.T @ t_true) == pytest.approx(1.15, rel=0.03)

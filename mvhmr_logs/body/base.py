@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 
 import torch
 
-from mvhmr_logs.body.keypoints import KeypointRegressor
+from mvhmr_logs.body.keypoints import COCO17, KeypointRegressor
 
 ROTATION_FORMATS = ("rotmat", "6d", "axis_angle")
 
@@ -95,6 +95,20 @@ class BodyModel(torch.nn.Module, ABC):
         if not ids:
             return torch.zeros(0, dtype=torch.long, device=self._faces.device)
         return torch.unique(torch.cat(ids))
+
+    def standing_height(self, shape: torch.Tensor) -> torch.Tensor:
+        """Standing height ``[B]`` (metres) of the bodies with shapes ``shape`` ``[B, S]``: the extent
+        of the rest pose's skin along its up axis, from the mid-ankle to the nose (COCO points)."""
+        params = self.zero_params(shape.shape[0], device=shape.device)
+        out = self.forward(
+            params["global_orient"], params["body_pose"], shape, params["transl"], layouts=("coco17",)
+        )
+        names = ("nose", "left_ankle", "right_ankle")
+        nose, left, right = (out.keypoints["coco17"][:, COCO17.index(n)] for n in names)
+        up = nose - (left + right) / 2
+        up = up / torch.linalg.vector_norm(up, dim=-1, keepdim=True)
+        along = (out.vertices[:, self.skin_vertex_mask()] * up[:, None]).sum(-1)
+        return along.amax(1) - along.amin(1)
 
     @abstractmethod
     def forward(

@@ -59,6 +59,7 @@ class ProcessOptions:
     detector_weights: Path | None = None
     models_dir: Path | None = None
     max_people: int = 1
+    subject_height_m: float | None = None  # self-calibrated: the person's height sets the rig's scale
     body_model: str = "anny"
     smpl_model: Path | None = None
     device: str = "auto"
@@ -88,6 +89,8 @@ class ProcessOptions:
         for name in ("every", "min_views", "batch_frames", "max_people", "workers", "rrd_every"):
             if int(getattr(self, name)) < 1:
                 raise ConfigError(f"--{name.replace('_', '-')} must be at least 1, got {getattr(self, name)}")
+        if self.subject_height_m is not None and not 0.5 <= self.subject_height_m <= 2.5:
+            raise ConfigError(f"--subject-height is in metres (0.5 to 2.5), got {self.subject_height_m}")
         if self.steps is not None and self.steps < 0:
             raise ConfigError(f"--steps must be >= 0, got {self.steps}")
         if self.max_people > 1 and self.workers > 1:
@@ -158,7 +161,8 @@ def load_options(
             values["tta"] = dict(tta_table)
         for key, value in data.items():
             name = key.replace("-", "_")
-            name = {"start": "start_s", "end": "end_s", "out": "out_dir", "output": "out_dir"}.get(name, name)
+            name = {"start": "start_s", "end": "end_s", "out": "out_dir", "output": "out_dir",
+                     "subject_height": "subject_height_m"}.get(name, name)
             if name not in known:
                 raise ConfigError(f"{config_file}: unknown setting {key!r}")
             values[name] = _coerce(name, value)
