@@ -10,7 +10,7 @@ after the one scale that best fits all centres (the recovered scale comes from t
 maps the second onto the first over all rows (so a scale error shows in the scale, not the distance).
 
     python tools/self_calibration_check.py capture.mcap --out selfcal/ [--calibrated capture.mvhmr/]
-        [--end S] [--steps N]
+        [--end S] [--steps N] [--subject-height M]
 """
 
 from __future__ import annotations
@@ -86,6 +86,7 @@ def main() -> None:
     )
     parser.add_argument("--end", type=float, default=None, help="seconds from the start (default: all)")
     parser.add_argument("--steps", type=int, default=None)
+    parser.add_argument("--subject-height", type=float, default=None, help="metres (process's flag)")
     args = parser.parse_args()
     result = process(
         ProcessOptions(
@@ -94,6 +95,7 @@ def main() -> None:
             mode="self-calibrated",
             end_s=args.end,
             steps=args.steps,
+            subject_height_m=args.subject_height,
             rrd_images="none",
             quiet=True,
         )
