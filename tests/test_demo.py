@@ -195,3 +195,19 @@ def test_demo_command_refuses_crossing_alone(tmp_path):
     result = CliRunner().invoke(app, ["demo", str(tmp_path / "out"), "--crossing"])
     assert result.exit_code != 0 and "--people 2" in result.output
     assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.slow
+def test_calibration_free_run_of_the_demo_gets_the_body_right(demo, anny_body, tmp_path):
+    """Without extrinsics nothing checks BlazePose's left and right across views but their 3D shapes;
+    a rendered gait whose mirror image is nearly itself must keep its (right) labels, else the fused
+    body comes out mirrored (PA-MPJPE 171 mm on the 16-frame demo before the check had its margin)."""
+    from mvhmr_logs.export.options import ProcessOptions
+    from mvhmr_logs.pipeline import process
+
+    out = tmp_path / "free"
+    process(ProcessOptions(input=demo.path, out_dir=out, mode="calibration-free", rrd_images="none",
+                           quiet=True))
+    scores = score_tracks(out / "tracks.parquet", read_ground_truth(demo.path), anny_body)
+    assert scores["frames"] == 3
+    assert scores["pa_mpjpe_mm"] < 35.0, scores
