@@ -250,9 +250,11 @@ class Pipeline:
         the run; detect/rig.py) from their detections, with the backbone's single-view bodies for
         the person's build. A second round selects the subject again with the first round's rig,
         which undoes the left/right swaps no uncalibrated view could see, and adjusts once more.
+        With ``max_people`` > 1 every person in view is a correspondence: the first round pairs
+        people across cameras by epipolar geometry (detect/association.py), the second by
+        triangulation on the first round's rig (``PeopleTracker``, each frame set on its own).
         Raises InputError when the sample cannot place a camera."""
         from mvhmr_logs.detect.rig import recover_rig, segment_lengths
-        from mvhmr_logs.detect.selection import SubjectSelector
 
         raw = [(fs, self.detector.detect(fs)) for fs in framesets]
         layout = next((p[0].layout for _, d in raw for p in d.per_camera.values() if p), None)
@@ -266,9 +268,7 @@ class Pipeline:
         segments = [(kept.index(a), kept.index(b)) for a, b in RIG_SEGMENTS if a in kept and b in kept]
         rig, lengths = None, None
         for _ in range(RIG_ROUNDS):
-            cameras = self.cameras if rig is None else rig.apply(self.cameras)
-            selector = SubjectSelector(names)
-            chosen = [(fs, selector.update(det, cameras)) for fs, det in raw]
+            chosen = self._rig_correspondences(raw, names, keep, rig)
             chosen = [
                 (fs, d) for fs, d in chosen if sum(_sees_subject(d.subject(c)) for c in fs.camera_names) >= 2
             ]
@@ -286,6 +286,44 @@ class Pipeline:
                 self.cameras, detections, segments, lengths, self.tta_config.confidence_threshold, rig
             )
         return rig
+
+    def _rig_correspondences(
+        self, raw: Sequence[tuple[FrameSet, Detections]], names: Sequence[str], keep: Sequence[int], rig: Any
+    ) -> list[tuple[FrameSet, Detections]]:
+        """One (frame set, detections) per person and frame set of the sample, that person first in
+        every view that has them: the subject (one person), or everyone paired across the cameras
+        (``max_people`` > 1), with ``rig``'s cameras when there is one, else without extrinsics."""
+        from mvhmr_logs.detect.association import associate_people
+        from mvhmr_logs.detect.people import PeopleTracker
+        from mvhmr_logs.detect.selection import SubjectSelector
+
+        cameras = self.cameras if rig is None else rig.apply(self.cameras)
+        if self.options.max_people == 1:
+            selector = SubjectSelector(names)
+            return [(fs, selector.update(det, cameras)) for fs, det in raw]
+        if rig is not None:
+            return [
+                (fs, people)
+                for fs, det in raw
+                for people in PeopleTracker(names, self.options.max_people).update(det, cameras).values()
+            ]
+
+        def everyone(det: Detections, camera: str) -> np.ndarray:  # [P, len(keep), 3]
+            found = [np.asarray(p.keypoints)[keep] for p in det.per_camera.get(camera, ())]
+            return np.asarray(found).reshape(-1, len(keep), 3)
+
+        people = {c: [everyone(det, c) for _, det in raw] for c in self.cameras}
+        _, slots = associate_people(cameras, people, self.tta_config.confidence_threshold)
+        return [
+            (
+                raw[slot.frame][0],
+                Detections(
+                    raw[slot.frame][1].frame_index,
+                    {c: (raw[slot.frame][1].per_camera[c][i],) for c, i in slot.persons.items()},
+                ),
+            )
+            for slot in slots
+        ]
 
     def _body_keypoints(
         self, chosen: Sequence[tuple[FrameSet, Detections]], layout: str, keep: Sequence[int]
@@ -594,11 +632,10 @@ def _open_run(options: ProcessOptions, owner: bool) -> _Run:
             f"--subject-height gives a self-calibrated rig its scale, and {options.input} runs {mode}; "
             "drop it or use --mode self-calibrated"
         )
-    if options.max_people > 1 and mode != "calibrated":
-        # self-calibrated too: the rig's first round cannot tell people apart across views either
+    if options.max_people > 1 and mode == "calibration-free":
         raise ConfigError(
-            f"--max-people {options.max_people}: telling people apart across views needs calibrated "
-            f"cameras, and {options.input} runs {mode}; use --max-people 1"
+            f"--max-people {options.max_people}: telling people apart across views needs camera poses "
+            f"(recorded, or --mode self-calibrated), and {options.input} runs {mode}; use --max-people 1"
         )
     cameras = dict(rec.cameras)
     if mode in ("calibration-free", "self-calibrated"):  # nothing of ours may use extrinsics then

@@ -10,11 +10,12 @@ import pyarrow.parquet as pq
 import pytest
 from pipeline_scene import FRAMES, NO_PERSON, ONE_VIEW, project, scene_options, write_scene
 
+from mvhmr_logs.detect.rig import Rig, poses_in_frame_of
 from mvhmr_logs.errors import ConfigError
 from mvhmr_logs.export.chunked import read_record
 from mvhmr_logs.export.options import ProcessOptions
 from mvhmr_logs.export.rrd import rows_per_entity
-from mvhmr_logs.pipeline import PEOPLE_KEY, SimulatedCrash, process
+from mvhmr_logs.pipeline import PEOPLE_KEY, RIG_FILE, SimulatedCrash, process
 
 pytestmark = pytest.mark.slow  # whole runs of the pipeline
 
@@ -103,10 +104,37 @@ def test_interrupted_run_resumes_with_the_same_people(scene, run, tmp_path) -> N
         np.testing.assert_allclose(np.asarray(a["joints3d"]), np.asarray(b["joints3d"]), atol=1e-5)
 
 
-def test_several_people_need_calibration_and_one_process(scene, tmp_path) -> None:
+def test_several_people_need_camera_poses_and_one_process(scene, tmp_path) -> None:
     path, _ = scene
-    for mode in ("calibration-free", "self-calibrated"):
-        with pytest.raises(ConfigError, match=f"runs {mode}"):
-            process(scene_options(path, tmp_path, max_people=2, mode=mode))
+    with pytest.raises(ConfigError, match="runs calibration-free"):
+        process(scene_options(path, tmp_path, max_people=2, mode="calibration-free"))
     with pytest.raises(ConfigError, match="drop --workers"):
         ProcessOptions(input=path, out_dir=tmp_path, max_people=2, workers=2)
+
+
+def test_self_calibrated_rig_from_two_people(scene, tmp_path) -> None:
+    """No extrinsics: the rig comes from both people (every other camera lists them the other way
+    round), then each id follows its person, in the reference camera's frame."""
+    path, truth = scene
+    result = process(scene_options(path, tmp_path, max_people=2, mode="self-calibrated", tta=NO_LANDMARKS))
+    rig = Rig.load(tmp_path / RIG_FILE)
+    for name, (R_true, t_true) in poses_in_frame_of(truth["cameras"], rig.reference).items():
+        angle = np.degrees(np.arccos(np.clip((np.trace(R_true.T @ rig.rotations[name]) - 1) / 2, -1, 1)))
+        assert angle < 1.0, name
+        centre, centre_true = (
+            -R.T @ t for R, t in ((rig.rotations[name], rig.translations[name]), (R_true, t_true))
+        )
+        assert np.linalg.norm(centre - centre_true) <= 0.1 * np.linalg.norm(centre_true) + 1e-6, name
+    reference = truth["cameras"][rig.reference]
+    rows = pq.read_table(result.out_dir / "tracks.parquet").to_pylist()
+    used = [f for f in range(FRAMES) if f not in (NO_PERSON, ONE_VIEW)]
+    assert [(r["frame_index"], r["person_id"]) for r in rows] == [(f, p) for f in used for p in (0, 1)]
+    person_of_id: dict[int, set[int]] = {0: set(), 1: set()}
+    for row in rows:
+        assert row["frame_of_reference"] == rig.reference
+        world = (np.asarray(row["joints3d"]) - reference.t_world_to_cam) @ reference.R_world_to_cam
+        nearest, px = _true_person({**row, "joints3d": world.tolist()}, truth)
+        person_of_id[row["person_id"]].add(nearest)
+        assert px < MAX_MEDIAN_REPROJECTION_PX, (row["frame_index"], row["person_id"], px)
+    assert sorted(len(s) for s in person_of_id.values()) == [1, 1]
+    assert person_of_id[0] != person_of_id[1]

@@ -21,7 +21,8 @@
 Ids are never reused within a run. ``state`` / ``restore`` carry the tracked
 people's last 3D keypoints over a resume, so a resumed run keeps its ids.
 Calibrated views only: without extrinsics nothing says which detection in one
-view is which in another.
+view is which in another (a self-calibrated run first recovers the poses from
+the people, detect/association.py and detect/rig.py).
 """
 
 from __future__ import annotations

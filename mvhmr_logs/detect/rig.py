@@ -136,8 +136,8 @@ def initial_rig(
     """(reference, R, t) world→camera up to scale, from the detections alone (step 1): the
     reference and the camera sharing most keypoints with it by the essential matrix (RANSAC), then
     each further camera by PnP (RANSAC) on the points those place. ``detections`` as ``recover_rig``."""
-    uv, ok, intrinsics = _observations(cameras, detections, min_confidence)
-    xn = {c: _normalised(uv[c], intrinsics[c]) for c in uv}
+    uv, ok, intrinsics = undistorted_observations(cameras, detections, min_confidence)
+    xn = {c: normalised(uv[c], intrinsics[c]) for c in uv}
     f_mean = float(np.mean([intrinsics[c][0, 0] for c in uv]))
     threshold = RANSAC_PX / f_mean
     reference = max(sorted(uv), key=lambda c: int(ok[c].sum()))
@@ -192,7 +192,7 @@ def bundle_adjust(
     names = sorted(detections)
     moving = [c for c in names if c != reference]
     F, K = np.asarray(detections[names[0]]).shape[:2]
-    uv, ok, intrinsics = _observations(cameras, detections, min_confidence)
+    uv, ok, intrinsics = undistorted_observations(cameras, detections, min_confidence)
     X0 = _triangulate(names, intrinsics, uv, ok, R, t)
     point_ok = np.isfinite(X0).all(-1)
     point_ids = np.flatnonzero(point_ok)
@@ -363,7 +363,7 @@ def recover_rig(
     F, K = np.asarray(detections[names[0]]).shape[:2]
     if initial is None:
         reference, R, t = initial_rig(cameras, detections, min_confidence)
-        uv, ok, intrinsics = _observations(cameras, detections, min_confidence)
+        uv, ok, intrinsics = undistorted_observations(cameras, detections, min_confidence)
         s = metric_scale(_triangulate(names, intrinsics, uv, ok, R, t).reshape(F, K, 3), segments, lengths)
         t = {c: s * v for c, v in t.items()}
     else:
@@ -389,7 +389,7 @@ def recover_rig(
     )
 
 
-def _observations(
+def undistorted_observations(
     cameras: Mapping[str, CameraModel], detections: Mapping[str, np.ndarray], min_confidence: float
 ) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray], dict[str, np.ndarray]]:
     """Per camera: undistorted pixels ``[F*K, 2]``, which observations count ``[F*K]`` (confidence at
@@ -404,7 +404,7 @@ def _observations(
     return uv, ok, intrinsics
 
 
-def _normalised(uv: np.ndarray, K: np.ndarray) -> np.ndarray:
+def normalised(uv: np.ndarray, K: np.ndarray) -> np.ndarray:
     """Undistorted pixels ``[N, 2]`` → normalised image coordinates (NaN kept)."""
     return (uv - K[:2, 2]) @ np.linalg.inv(K[:2, :2]).T
 
