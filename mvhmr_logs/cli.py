@@ -95,7 +95,9 @@ def process_cmd(
     detector_weights: str = typer.Option(None, "--detector-weights", help="SynthPose checkpoint folder."),
     models_dir: str = typer.Option(None, "--models-dir", help="Folder with the BlazePose model files."),
     max_people: int = typer.Option(
-        None, "--max-people", help="People to track, each under its own person id (calibrated; default 1)."
+        None,
+        "--max-people",
+        help="People to track, each under its own person id (recorded or self-calibrated poses; default 1).",
     ),
     subject_height: float = typer.Option(
         None, "--subject-height", help="The person's height (m): the scale of a self-calibrated rig."

@@ -38,7 +38,7 @@ MIN_PAIR_POINTS = 5  # keypoints two detections must share to be paired
 HYPOTHESES = 3  # essential matrices tried per camera, each on the candidates the ones before left
 
 
-@dataclass(frozen=True)
+@dataclass
 class Slot:
     """One person in one frame: ``persons`` camera → index of their detection in that frame."""
 
@@ -95,8 +95,9 @@ def _pair_with_reference(
     other: str,
     focal: float,
 ) -> dict[tuple[int, int], int]:
-    """(frame, reference person) → ``other``'s person, from one essential matrix fitted to every
-    candidate pairing's keypoints; no entry where the camera has no partner for that person."""
+    """(frame, reference person) → ``other``'s person under the best of up to ``HYPOTHESES``
+    essential matrices fitted to the candidate pairings' keypoints; no entry where the camera has no
+    partner for that person."""
     rows = []  # (frame, reference person, other person, keypoint)
     for f in range(len(starts[reference]) - 1):
         for i in range(starts[reference][f], starts[reference][f + 1]):
@@ -146,8 +147,8 @@ def _pairs_under(
                 d = distance_px[in_frame & (r[:, 1] == i) & (r[:, 2] == j)]
                 if len(d) >= MIN_PAIR_POINTS:
                     cost[p, q] = float(np.median(d))
-        rows_, cols = linear_sum_assignment(np.where(np.isfinite(cost), cost, 1e6))
-        for p, q in zip(rows_, cols, strict=True):
+        chosen, cols = linear_sum_assignment(np.where(np.isfinite(cost), cost, 1e6))
+        for p, q in zip(chosen, cols, strict=True):
             if cost[p, q] <= GATE_PX:
                 pairs[(int(f), int(refs[p] - starts[reference][f]))] = int(mine[q] - starts[other][f])
                 paired.append(distance_px[in_frame & (r[:, 1] == refs[p]) & (r[:, 2] == mine[q])])
