@@ -167,11 +167,20 @@ def demo_cmd(
     steps: int = typer.Option(None, "--steps", help="TTA steps (default: the backbone's table)."),
     people: int = typer.Option(1, "--people", help="People walking side by side (> 1: --max-people)."),
     crossing: bool = typer.Option(False, "--crossing", help="The second person crosses the first's path."),
+    mode: str = typer.Option(
+        None, "--mode", help="As process's (default auto: calibrated, the demo has extrinsics)."
+    ),
+    subject_height: float = typer.Option(
+        None, "--subject-height", help="As process's (self-calibrated; the demo prints the person's height)."
+    ),
     quiet: bool = typer.Option(False, "--quiet", help="No progress output."),
 ) -> None:
     """Render a synthetic 4-camera recording with ground truth, process it, print the errors."""
     import time
     from pathlib import Path
+
+    import numpy as np
+    import torch
 
     from mvhmr_logs.body import load_body_model
     from mvhmr_logs.eval.demo import read_ground_truth, score_people, score_tracks, write_demo_recording
@@ -190,12 +199,16 @@ def demo_cmd(
     rec = write_demo_recording(
         folder / "demo.mcap", body, num_frames=frames, seed=seed, people=people, crossing=crossing
     )
-    summary = f"{frames} frames x {len(rec.cameras)} cameras, {rec.seconds:.1f} s"
+    truth = read_ground_truth(rec.path)
+    shapes = [frames_of[0]["shape"] for frames_of in [truth["frames"], *truth.get("other_people", [])]]
+    heights = body.standing_height(torch.as_tensor(np.asarray(shapes), dtype=torch.float32)).tolist()
+    tall = " and ".join(f"{h:.2f}" for h in heights)
+    summary = f"{frames} frames x {len(rec.cameras)} cameras, {rec.seconds:.1f} s; {tall} m tall"
     typer.echo(f"wrote {rec.path} ({summary})", err=True)
     options = load_options(str(rec.path), {"out_dir": str(folder / "demo.mvhmr"), "steps": steps,
-                                           "overwrite": True, "quiet": quiet, "max_people": people}, None)
+                                           "overwrite": True, "quiet": quiet, "max_people": people,
+                                           "mode": mode, "subject_height_m": subject_height}, None)
     result = process(options, progress=RichProgress(quiet=quiet))
-    truth = read_ground_truth(rec.path)
     if people == 1:
         scores = score_tracks(result.out_dir / "tracks.parquet", truth, body)
         typer.echo(f"MPJPE {scores['mpjpe_mm']:.1f} mm  PA-MPJPE {scores['pa_mpjpe_mm']:.1f} mm  "

@@ -211,3 +211,18 @@ def test_calibration_free_run_of_the_demo_gets_the_body_right(demo, anny_body, t
     scores = score_tracks(out / "tracks.parquet", read_ground_truth(demo.path), anny_body)
     assert scores["frames"] == 3
     assert scores["pa_mpjpe_mm"] < 35.0, scores
+
+
+@pytest.mark.slow
+def test_demo_command_takes_the_mode_and_says_how_tall_the_person_is(tmp_path):
+    from typer.testing import CliRunner
+
+    from mvhmr_logs.cli import app
+
+    args = ["demo", str(tmp_path / "out"), "--frames", "2", "--steps", "2", "--quiet"]
+    result = CliRunner().invoke(app, [*args, "--mode", "calibration-free"])
+    assert result.exit_code == 0, result.output
+    assert "calibration-free" in result.output and " m tall" in result.output
+    refused = CliRunner().invoke(app, [*args, "--subject-height", "1.8"])  # auto: calibrated here
+    assert refused.exit_code != 0  # the console entry point prints it as one "error:" line
+    assert "--subject-height gives a self-calibrated rig its scale" in str(refused.exception)
