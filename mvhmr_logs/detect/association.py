@@ -142,16 +142,19 @@ def _pairs_under(
         mine = np.arange(starts[other][f], starts[other][f + 1])
         cost = np.full((len(refs), len(mine)), np.inf)
         in_frame = r[:, 0] == f
-        for p, i in enumerate(refs):
-            for q, j in enumerate(mine):
-                d = distance_px[in_frame & (r[:, 1] == i) & (r[:, 2] == j)]
-                if len(d) >= MIN_PAIR_POINTS:
-                    cost[p, q] = float(np.median(d))
+        rows = {
+            (p, q): distance_px[in_frame & (r[:, 1] == i) & (r[:, 2] == j)]
+            for p, i in enumerate(refs)
+            for q, j in enumerate(mine)
+        }
+        for (p, q), d in rows.items():
+            if len(d) >= MIN_PAIR_POINTS:
+                cost[p, q] = float(np.median(d))
         chosen, cols = linear_sum_assignment(np.where(np.isfinite(cost), cost, 1e6))
         for p, q in zip(chosen, cols, strict=True):
             if cost[p, q] <= GATE_PX:
                 pairs[(int(f), int(refs[p] - starts[reference][f]))] = int(mine[q] - starts[other][f])
-                paired.append(distance_px[in_frame & (r[:, 1] == refs[p]) & (r[:, 2] == mine[q])])
+                paired.append(rows[(p, q)])
     return (float(np.median(np.concatenate(paired))) if paired else np.inf), pairs
 
 
