@@ -193,6 +193,8 @@ def demo_cmd(
         raise typer.BadParameter("--people must be at least 1")
     if crossing and people < 2:
         raise typer.BadParameter("--crossing needs --people 2 or more")
+    if subject_height is not None and mode != "self-calibrated":  # say so before rendering
+        raise typer.BadParameter("--subject-height needs --mode self-calibrated (the demo has extrinsics)")
     t0 = time.perf_counter()
     folder = Path(out)
     body = load_body_model("anny")

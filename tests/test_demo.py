@@ -223,6 +223,7 @@ def test_demo_command_takes_the_mode_and_says_how_tall_the_person_is(tmp_path):
     result = CliRunner().invoke(app, [*args, "--mode", "calibration-free"])
     assert result.exit_code == 0, result.output
     assert "calibration-free" in result.output and " m tall" in result.output
-    refused = CliRunner().invoke(app, [*args, "--subject-height", "1.8"])  # auto: calibrated here
-    assert refused.exit_code != 0  # the console entry point prints it as one "error:" line
-    assert "--subject-height gives a self-calibrated rig its scale" in str(refused.exception)
+    elsewhere = ["demo", str(tmp_path / "refused"), "--frames", "2", "--subject-height", "1.8"]
+    refused = CliRunner().invoke(app, elsewhere)  # auto mode: calibrated, the demo has extrinsics
+    assert refused.exit_code == 2 and "--subject-height needs --mode self-calibrated" in refused.output
+    assert not (tmp_path / "refused").exists()  # refused before rendering anything

@@ -59,7 +59,7 @@ class ProcessOptions:
     detector_weights: Path | None = None
     models_dir: Path | None = None
     max_people: int = 1
-    subject_height_m: float | None = None  # self-calibrated: the person's height sets the rig's scale
+    subject_height_m: float | None = None  # self-calibrated: the rig's scale from the (median) height
     body_model: str = "anny"
     smpl_model: Path | None = None
     device: str = "auto"
