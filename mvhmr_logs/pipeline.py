@@ -278,9 +278,10 @@ class Pipeline:
                     if _sees_subject(p := d.subject(c)):
                         detections[c][f] = np.asarray(p.keypoints, dtype=np.float64)[keep]
             if lengths is None:  # the person's build, from the first round's single-view bodies
-                bodies, heights = self._body_keypoints(chosen, layout, keep)
+                bodies, shapes = self._body_keypoints(chosen, layout, keep)
                 lengths = segment_lengths(bodies, segments)
-                if self.options.subject_height_m is not None and heights.size:
+                if self.options.subject_height_m is not None and len(shapes):
+                    heights = self.body_model.standing_height(shapes).detach().cpu().double().numpy()
                     lengths = lengths * (self.options.subject_height_m / float(np.median(heights)))
             rig = recover_rig(
                 self.cameras, detections, segments, lengths, self.tta_config.confidence_threshold, rig
@@ -327,15 +328,15 @@ class Pipeline:
 
     def _body_keypoints(
         self, chosen: Sequence[tuple[FrameSet, Detections]], layout: str, keep: Sequence[int]
-    ) -> tuple[dict[str, np.ndarray], np.ndarray]:
+    ) -> tuple[dict[str, np.ndarray], torch.Tensor]:
         """camera → ``[F, len(keep), 3]`` the backbone's single-view bodies' ``layout`` points
         ``keep`` in that camera's frame (metres, NaN where the camera has no estimate), and every
-        body's standing height (metres)."""
+        body's shape ``[N, S]`` (on the run's device)."""
         bodies = {c: np.full((len(chosen), len(keep), 3), np.nan) for c in self.cameras}
         estimates = self.backbone.estimate_batch([fs for fs, _ in chosen], [d for _, d in chosen])
         slots = [(f, est) for f, views in enumerate(estimates) for est in views]
         if not slots:
-            return bodies, np.zeros(0)
+            return bodies, torch.zeros(0, self.body_model.shape_dim, device=self.device)
         params = [  # every (frame, view) estimate posed in one batch
             torch.as_tensor(
                 np.stack([np.asarray(getattr(est, name)) for _, est in slots]), dtype=torch.float32
@@ -346,8 +347,7 @@ class Pipeline:
         points = out.keypoints[layout].detach().cpu().double().numpy()[:, keep]
         for (f, est), p in zip(slots, points, strict=True):
             bodies[est.camera][f] = p
-        heights = self.body_model.standing_height(params[2].to(self.device)).detach().cpu().double().numpy()
-        return bodies, heights
+        return bodies, params[2].to(self.device)
 
     def _detect(
         self, framesets: Sequence[FrameSet], stats: RunStats, timer: _Timer, want_images: bool
