@@ -175,6 +175,42 @@ def test_triangulation_weights_ignore_outlier_view(gen: torch.Generator) -> None
     assert not triangulation.triangulate(P, x, w2).valid.any()
 
 
+def test_triangulation_is_the_same_whatever_the_world_frame(gen: torch.Generator) -> None:
+    """Noisy pixels: moving and turning the world (cameras with it) moves the points with it and nothing
+    else, and the points are the weighted least-squares fit of their distances to the views' planes."""
+    P, _ = _rig(gen)
+    X = torch.randn(6, 3, generator=gen, dtype=torch.float64) * 0.4
+    Xh = torch.cat([X, torch.ones_like(X[..., :1])], -1)
+    proj = Xh.unsqueeze(-3) @ P.transpose(-1, -2)
+    x = proj[..., :2] / proj[..., 2:] + 4.0 * torch.randn(4, 6, 2, generator=gen, dtype=torch.float64)
+    w = torch.rand(4, 6, generator=gen, dtype=torch.float64) + 0.2
+    points = triangulation.triangulate_dlt(P, x, w)
+    assert (points - X).abs().max() < 0.05  # 4 px of noise: centimetres, not the exact point
+    R = _rand_rot(1, gen)[0]
+    t = torch.tensor([5.0, -3.0, 2.0], dtype=torch.float64)  # new world point = R X + t
+    T_inv = torch.eye(4, dtype=torch.float64)
+    T_inv[:3, :3], T_inv[:3, 3] = R.T, -R.T @ t
+    moved = triangulation.triangulate_dlt(P @ T_inv, x, w)
+    assert (moved - (points @ R.T + t)).abs().max() < 1e-9
+    # the solution is the minimum of the weighted squared point-to-plane distances
+    Pv = P[:, None]  # [V, 1, 3, 4]
+    rows = torch.stack([x[..., i : i + 1] * Pv[..., 2, :] - Pv[..., i, :] for i in (0, 1)], -2)
+    rows = rows / torch.linalg.norm(rows[..., :3], dim=-1, keepdim=True)
+
+    def cost(p: torch.Tensor) -> torch.Tensor:
+        dist = (rows * torch.cat([p, torch.ones_like(p[..., :1])], -1)[None, :, None]).sum(-1)
+        return (w[..., None] * dist).pow(2).sum((0, 2))
+
+    for _ in range(5):
+        nudged = points + 1e-3 * torch.randn(6, 3, generator=gen, dtype=torch.float64)
+        assert (cost(nudged) > cost(points)).all()
+    # a point no view weights, or only one, stays finite (and invalid)
+    w1 = w.clone()
+    w1[:, 0], w1[1:, 1] = 0.0, 0.0
+    res = triangulation.triangulate(P, x, w1)
+    assert torch.isfinite(res.points).all() and not res.valid[:2].any() and res.valid[2:].all()
+
+
 def test_similarity_procrustes_recovers_transform(gen: torch.Generator) -> None:
     x = torch.randn(6, 30, 3, generator=gen, dtype=torch.float64)
     R = _rand_rot(6, gen)

@@ -1,4 +1,4 @@
-"""Confidence-weighted linear (DLT) triangulation, batched torch.
+"""Confidence-weighted linear (DLT) triangulation, batched torch, invariant to the world frame.
 
 Inputs are undistorted pixels (see ``projection.undistort_pixels``) and
 ``P = K [R | t]`` world→pixel matrices, so points come out in the world frame,
@@ -27,15 +27,23 @@ class Triangulation(NamedTuple):
 
 
 def triangulate_dlt(P: torch.Tensor, x: torch.Tensor, w: torch.Tensor | None = None) -> torch.Tensor:
-    """Weighted DLT.
+    """Weighted linear triangulation, the same whatever the world frame.
 
     ``P`` ``[..., V, 3, 4]``, ``x`` ``[..., V, K, 2]`` pixels, ``w`` ``[..., V, K]``
     confidences (>= 0; None = all ones) → ``[..., K, 3]``. Each view contributes
-    the two rows ``x P_3 - P_1`` and ``y P_3 - P_2``, normalised to unit length
-    (so the weights, not the image scale, set each view's influence) and then
-    scaled by its weight. The null vector is found by SVD in float64; points
-    with fewer than two weighted views are returned but meaningless (see
-    :func:`triangulate`).
+    the two DLT rows ``x P_3 - P_1`` and ``y P_3 - P_2``: planes through the
+    camera centre that hold the pixel's ray. Each row is scaled so that its
+    residual is the point's distance to that plane in metres (its normal part
+    to unit length), times the view's weight, and the point is the weighted
+    least-squares solution of those distances (3x3 normal equations, float64).
+
+    Why not the homogeneous SVD solution with whole rows normalised: there the
+    translation part of each row sets the view's influence, so moving the
+    world origin moves the points (on the shared recording, 3 m along x
+    changed a held-out camera's median error by 0.9 px). A residual in metres
+    at the point is also the detector's own noise model: its errors scale with
+    the person's size in the image, not with pixels. Points with fewer than two
+    weighted views come out finite but meaningless (see :func:`triangulate`).
     """
     out_dtype = x.dtype
     P = P.to(torch.float64)
@@ -47,13 +55,16 @@ def triangulate_dlt(P: torch.Tensor, x: torch.Tensor, w: torch.Tensor | None = N
     rows_x = x[..., 0:1] * P[..., 2, :] - P[..., 0, :]  # [..., V, K, 4]
     rows_y = x[..., 1:2] * P[..., 2, :] - P[..., 1, :]
     rows = torch.stack([rows_x, rows_y], dim=-2)  # [..., V, K, 2, 4]
-    rows = rows / torch.linalg.norm(rows, dim=-1, keepdim=True).clamp_min(1e-12)
+    rows = rows / torch.linalg.norm(rows[..., :3], dim=-1, keepdim=True).clamp_min(1e-12)
     rows = rows * w[..., None, None]
-    A = rows.movedim(-4, -3).flatten(-3, -2)  # [..., K, 2V, 4]
-    # Eigenvector of the smallest eigenvalue of A^T A (4x4) == last right singular vector of A.
-    _, _, Vh = torch.linalg.svd(A, full_matrices=False)
-    Xh = Vh[..., -1, :]
-    X = Xh[..., :3] / Xh[..., 3:4]
+    n, d = rows[..., :3], rows[..., 3]  # unit normals (weighted) and offsets: n·X + d = 0
+    M = torch.einsum("...vkri,...vkrj->...kij", n, n)  # [..., K, 3, 3]
+    b = -torch.einsum("...vkri,...vkr->...ki", n, d)
+    # A tiny ridge keeps unseen or single-view points finite; it is far below any real view's weight.
+    trace = M.diagonal(dim1=-2, dim2=-1).sum(-1)
+    eye = torch.eye(3, dtype=M.dtype, device=M.device)
+    M = M + (1e-12 * trace + 1e-30)[..., None, None] * eye
+    X = torch.linalg.solve(M, b.unsqueeze(-1)).squeeze(-1)
     return X.to(out_dtype)
 
 
