@@ -156,6 +156,13 @@ parameters (its own state), not a learned token, so the paper's CameraHMR column
   `mvhmr-logs demo` (rendered images, real BlazePose, ground truth): MPJPE / PA-MPJPE 41.1 / 21.0 mm
   with the paper's virtual view, 27.0 / 20.1 with virtual_2d = 100, 25.7 / 18.3 with confidence 0.5 too
   (confidence 0.5 alone: 37.8 / 18.2).
+  Its residuals, and the Huber threshold of the translation solve, count by the distance they mean at
+  the subject, not by pixels (2026-12-20; `_Problem.scale_world_terms`), as the triangulation does: a
+  camera's resolution then changes nothing (tests/test_tta.py). On the shared recording a pixel
+  least-squares triangulation predicts the held-out cameras worse than the metre-weighted one (mean
+  11.02 against 10.91 px); for the tracks the change is within the run-to-run noise (mean gap to DLT
+  +0.21 -> +0.22 px, body joints +0.12 -> +0.12), `mvhmr-logs demo` seeds 0 / 1 / 2 MPJPE 27.6 / 20.4 /
+  29.9 -> 26.9 / 20.3 / 30.1 mm.
 - confidence_threshold = 0.5 (paper 0.9): BlazePose's visibility scores sit lower than ViTPose's;
   0.9 throws away half-occluded points that triangulation still uses. Held-out +1.06 -> +0.85 px
   (with virtual_2d), synthetic MPJPE 19.5 -> 19.5 mm but MPVPE 24.4 -> 28.2 mm (the simulated

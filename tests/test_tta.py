@@ -220,6 +220,34 @@ def test_first_step_is_scaled_by_the_warmup(anny_body, scene, backbone, config):
         assert config.lr / warmup * 0.9 < step <= config.lr / warmup * 1.001, (warmup, step)
 
 
+def _camera_at_double_resolution(frame, camera: str):
+    """The frame with ``camera`` at twice the resolution: same lens and pose, every pixel doubled."""
+    cameras, detections, estimates = frame
+    S = np.diag([2.0, 2.0, 1.0])
+    cam = cameras[camera]
+    sharp = dataclasses.replace(cam, width=2 * cam.width, height=2 * cam.height, K=S @ cam.K)
+    cams = {**cameras, camera: sharp}
+    persons = tuple(
+        dataclasses.replace(p, bbox_xyxy=2.0 * p.bbox_xyxy, keypoints=p.keypoints * np.array([2.0, 2.0, 1.0]))
+        for p in detections.per_camera[camera]
+    )
+    dets = Detections(detections.frame_index, {**detections.per_camera, camera: persons})
+    ests = [dataclasses.replace(e, K=S @ e.K) if e.camera == camera else e for e in estimates]
+    return cams, dets, ests
+
+
+def test_a_camera_counts_by_distance_at_the_body_not_by_its_pixels(anny_body, scene, backbone, config):
+    """A camera with twice the pixels (same lens and place) sees the same errors at the body: the calibrated
+    fit, L_virtual_2d included, comes out the same; were every camera's pixel counted alike, it would lean
+    towards that camera."""
+    cfg = config.with_overrides(steps=40)
+    base = run_tta(backbone, anny_body, build_batch(scene.frames, anny_body), cfg)
+    doubled = [_camera_at_double_resolution(f, "cam1") for f in scene.frames]
+    moved = run_tta(backbone, anny_body, build_batch(doubled, anny_body), cfg)
+    diff_mm = 1000.0 * np.abs(moved.joints3d - base.joints3d).max()
+    assert diff_mm < 0.05  # 19 mm with every pixel alike and a Huber threshold in pixels
+
+
 def test_virtual_2d_fits_the_fused_body_to_every_calibrated_camera(anny_body, scene, backbone, config):
     """Our calibrated L_virtual_2d: the fused body reprojects closer to the detections, and its
     joints are no less accurate, than with the paper's virtual view alone; calibration-free ignores it."""

@@ -103,7 +103,6 @@ def test_translation_solve_recovers_the_position():
         ts[None, :, None].expand(1, 3, 20, 3).reshape(1, N, 3),
         rays_from_pixels(uv, K).reshape(1, N, 2),
         torch.ones(1, N),
-        torch.full((1, N), 800.0),
         torch.zeros(1, 3),
     )
     assert bool(ok[0])
@@ -115,7 +114,6 @@ def test_translation_solve_recovers_the_position():
         ts[:1, None].expand(1, 2, 3),
         torch.zeros(1, 2, 2),
         torch.ones(1, 2),
-        torch.full((1, 2), 800.0),
         torch.ones(1, 3),
     )
     assert not bool(ok2[0]) and torch.equal(t2, torch.ones(1, 3))

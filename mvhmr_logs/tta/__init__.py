@@ -13,8 +13,8 @@ camera's frame). Faithful to the paper (Sec. 3.3-3.5 and its supplementary) exce
   reference camera alone.
 - **L_virtual_2d (calibrated, ours; weight ``virtual_2d``, 0 in the paper's columns).** The virtual
   view also carries a world position of its root and is fitted, like the per-view bodies, to the
-  2D observations, but of every calibrated camera at once (one scale per frame, so every camera's
-  pixel counts the same, as in triangulation). Per-view fits resolve depth from one view; the
+  2D observations, but of every calibrated camera at once (each camera's residual scaled to the
+  distance it means at the subject, as in the triangulation). Per-view fits resolve depth from one view; the
   consensus of biased per-view poses is what the paper's virtual view follows, and on real footage
   that leaves the fused body a pixel or two off the views it never saw.
 - **1-δ filter.** ``Std`` is read as the standard deviation of the joint's 6D samples about

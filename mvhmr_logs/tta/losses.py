@@ -33,7 +33,8 @@ variant). The virtual-view terms compare the virtual view with each present
 view and are built from detached per-view quantities, so their gradient
 reaches only the virtual view. Our calibrated ``virtual_2d`` term is the 2D
 reprojection above for the virtual body placed in the world, summed over every
-camera with extrinsics, with one box scale per frame.
+camera with extrinsics, each camera's pixels scaled to the distance they mean at
+the subject (``_Problem.scale_world_terms`` in ``optimise.py``).
 """
 
 from __future__ import annotations

@@ -132,8 +132,7 @@ class _Problem:
             and config.init_strategy != "none"
         )
         has_ext = self.orient_mask[..., None].to(batch.kp_scale.dtype)
-        # One scale per frame (the mean box side over the calibrated views): every camera's pixel
-        # counts the same, as in triangulation, instead of a distant camera's pixel counting more.
+        # L_virtual_2d's per-view scales (px): the frame's mean box side until scale_world_terms.
         n_ext = has_ext[..., 0].sum(1, keepdim=True).clamp_min(1.0)
         frame_scale = (batch.kp_scale * has_ext[..., 0]).sum(1, keepdim=True) / n_ext
         self.world_scale = frame_scale.expand_as(batch.kp_scale)
@@ -239,6 +238,25 @@ class _Problem:
             calibrated=self.calibrated,
         )
 
+    def scale_world_terms(self, root: torch.Tensor) -> None:
+        """L_virtual_2d's per-view scales ``[F, V]`` px for a subject whose root is at ``root`` ``[F, 3]``
+        (world metres): each camera's pixels per metre at the subject (focal length over depth) times
+        the subject's size in metres (the calibrated views' mean box side over their pixels per
+        metre). A residual then counts by the distance it means at the body, in fractions of the
+        body's size (the per-view 2D terms' crop units, so ``virtual_2d`` and ``kp`` stay comparable),
+        whatever each camera's distance and resolution, as in the triangulation
+        (``geometry/triangulation.py``): a detector's errors grow with the person's size in the image.
+
+        Why not every camera's pixel alike: on the shared recording that predicts held-out cameras
+        worse, as a pixel least-squares triangulation does (tools/heldout_camera.py).
+        """
+        b = self.batch
+        depth = (b.R_world_to_cam @ root[:, None, :, None])[..., 0][..., 2] + b.t_world_to_cam[..., 2]
+        px_per_m = b.K_cam[..., 0, 0] / depth.clamp_min(0.1)
+        ext = self.orient_mask.to(px_per_m.dtype)
+        size_m = (b.kp_scale / px_per_m * ext).sum(1, keepdim=True) / ext.sum(1, keepdim=True).clamp_min(1.0)
+        self.world_scale = torch.where(self.orient_mask, px_per_m * size_m, self.world_scale)
+
     def virtual_terms(self, qv: BodyQuantities, q: BodyQuantities) -> torch.Tensor:
         return virtual_losses(
             qv,
@@ -285,7 +303,6 @@ class _Problem:
             tc[:, :, None].expand(F, V, Kn, 3).reshape(F, V * Kn, 3),
             rays_from_pixels(uv, Kc).reshape(F, V * Kn, 2),
             wm.reshape(F, V * Kn),
-            Kc[..., 0, 0, None].expand(F, V, Kn).reshape(F, V * Kn),
             t_prior,
         )
 
@@ -407,6 +424,7 @@ def run_tta(
     if prob.virtual_2d:
         with torch.no_grad():
             v_root = prob.placed_root(v_orient, v_pose, v_shape, q0)
+        prob.scale_world_terms(v_root)
         v_root.requires_grad_(T > 0)
     v_params = [p for p in (v_orient, v_pose, v_shape, v_root) if p is not None and p.requires_grad]
 
@@ -575,7 +593,6 @@ def _finalise(
             torch.zeros(F * V, Kn, 3, dtype=P.dtype, device=P.device),
             rays_from_pixels(uv, Kv).reshape(F * V, Kn, 2),
             w.reshape(F * V, Kn),
-            Kv[..., 0, 0, None].expand(F, V, Kn).reshape(F * V, Kn),
             prior.reshape(F * V, 3),
         )
         t_views, ok = t_views.reshape(F, V, 3), ok.reshape(F, V)

@@ -14,7 +14,9 @@ R_c (P_k + t) + t_c`` is linear in ``t``:
     (R_c[0] − m_x R_c[2]) · t = −(R_c[0] − m_x R_c[2]) · P_k − (t_c,x − m_x t_c,z)   (and y)
 
 Each equation is weighted by confidence / depth (so residuals are image-plane
-errors) and by a Huber weight on the pixel residual; a few re-weighted
+errors) and by a Huber weight on the residual's size at the body (metres: the
+equation's own residual, ``HUBER_M``), so that a camera's resolution changes
+nothing (as in L_virtual_2d and the triangulation); a few re-weighted
 least-squares rounds converge (3x3 normal equations per frame, batched). When a
 frame has too few observations the robust combination of the views' own
 translations (coordinate-wise median of the per-view root positions) is used.
@@ -24,7 +26,7 @@ from __future__ import annotations
 
 import torch
 
-HUBER_PX = 8.0
+HUBER_M = 0.03  # about 8 px for a person 3.5 m from a 900 px focal length
 MIN_EQUATIONS = 6
 
 
@@ -34,7 +36,6 @@ def solve_translation(
     t_cam: torch.Tensor,
     rays: torch.Tensor,
     weight: torch.Tensor,
-    focal: torch.Tensor,
     t_prior: torch.Tensor,
     iters: int = 4,
 ) -> tuple[torch.Tensor, torch.Tensor]:
@@ -43,12 +44,11 @@ def solve_translation(
     ``points`` ``[B, N, 3]`` the body's keypoints in the common frame with zero translation;
     ``R`` ``[B, N, 3, 3]``, ``t_cam`` ``[B, N, 3]`` the common→camera transform of each
     observation's camera; ``rays`` ``[B, N, 2]`` normalised image coordinates; ``weight``
-    ``[B, N]`` (0 = unobserved); ``focal`` ``[B, N]`` px (converts residuals to pixels for the
-    Huber weights); ``t_prior`` ``[B, 3]`` the starting point and the fallback.
+    ``[B, N]`` (0 = unobserved); ``t_prior`` ``[B, 3]`` the starting point and the fallback.
     Computed in float64; returns the dtype of ``points``.
     """
     dt = points.dtype
-    P, Rd, tc, m, w, f = (x.double() for x in (points, R, t_cam, rays, weight, focal))
+    P, Rd, tc, m, w = (x.double() for x in (points, R, t_cam, rays, weight))
     t = t_prior.double()
     a_x = Rd[..., 0, :] - m[..., 0:1] * Rd[..., 2, :]  # [B, N, 3]
     a_y = Rd[..., 1, :] - m[..., 1:2] * Rd[..., 2, :]
@@ -61,9 +61,9 @@ def solve_translation(
     for _ in range(iters):
         x_cam = (Rd @ (P + t[:, None])[..., None])[..., 0] + tc  # [B, N, 3]
         z = x_cam[..., 2].clamp_min(0.05)
-        r_px = (A @ t[:, None, :, None])[..., 0] - b  # [B, N, 2], ≈ z · normalised error
-        r_px = torch.linalg.vector_norm(r_px, dim=-1) / z * f
-        huber = (HUBER_PX / r_px.clamp_min(1e-9)).clamp(max=1.0)
+        r_m = (A @ t[:, None, :, None])[..., 0] - b  # [B, N, 2], ≈ z · normalised error: metres
+        r_m = torch.linalg.vector_norm(r_m, dim=-1)
+        huber = (HUBER_M / r_m.clamp_min(1e-12)).clamp(max=1.0)
         wi = (w * huber / (z * z))[..., None, None]  # squared weight of each equation
         H = (A.transpose(-1, -2) @ (wi * A)).sum(1)  # [B, 3, 3]
         g = (A.transpose(-1, -2) @ (wi[..., 0] * b)[..., None])[..., 0].sum(1)  # [B, 3]
