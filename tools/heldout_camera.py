@@ -26,6 +26,24 @@ reproduces such biases in an unseen view, a body model cannot.
 ``--smooth-hz`` also scores each run's tracks after ``mvhmr-logs smooth`` (zero-lag Butterworth)
 at that cut-off, as ``smoothed_tracks_median_px``.
 
+The baseline (``triangulate_keypoints``) is the confidence-weighted least-squares point of the views' DLT
+planes, each residual in metres at the point, which no choice of world frame changes. Until 2026-12-20 it was
+the homogeneous SVD solution with each DLT row normalised whole (translation included), whose points moved
+with the world origin: on this recording it gave cam01 13.44, cam02 6.83, cam03 14.86, cam04 7.84 px, and
+12.43, 7.32, 15.85, 8.77 with the origin moved 3 m along x (9.31 in cam04 for 3 m along y). For comparison,
+the unnormalised DLT that Pose2Sim uses gives 13.32, 6.57, 15.40, 8.50, a pixel least-squares triangulation
+13.13, 6.58, 15.38, 8.98, the baseline now 13.26, 6.57, 15.46, 8.35 (one-off script, 2026-12-20). Every figure
+below this paragraph and before 2026-12-20 is against the old baseline.
+
+Measured 2026-12-20 (AMD EPYC, 2 cores; landmark targets and L_virtual_2d in metres at the subject), median
+px, tracks / DLT: cam01 13.50 / 13.26, cam02 6.46 / 6.57, cam03 15.64 / 15.46, cam04 8.92 / 8.35 (mean gap
++0.22 px); body joints 13.33 / 12.72, 6.11 / 6.32, 15.34 / 15.01, 7.21 / 7.45 (+0.12 px); a track row for
+every frame set. Same day, same machine: with the new triangulation but every camera's pixel alike in
+L_virtual_2d, 13.28, 6.86, 15.39, 8.96 (+0.21; body joints +0.12); with the translation's Huber threshold
+still in pixels, 13.00, 6.60, 15.67, 8.82 (+0.11; body joints -0.06). Runs that differ this little move
+single cameras by 0.3-0.5 px. In cam04 the face points and shoulders sit 1.5-2.5 px lower in the image than
+DLT's, the right knee 5 px lower over frames 30-59, where cam03 does not see it.
+
 Measured again on another 2-core machine (AMD EPYC, AVX2; 2026-12-18), where float rounding, and so the
 detections and the fits, differ a little: cam01 13.25 / 13.35, cam02 6.63 / 6.99, cam03 15.64 / 15.32,
 cam04 9.10 / 7.74 (mean gap +0.30 px); body joints 12.72 / 13.16, 6.14 / 6.43, 15.67 / 14.59, 7.28 / 6.95;
