@@ -67,6 +67,11 @@ class TTAConfig:
     landmark_points: str = "all-but-hips"  # face | all-but-hips | all: the points it may redefine
     landmark_frames: int = 32
     landmark_ridge: float = 1e-4
+    # Ours (calibrated runs with virtual_2d > 0): the factor on the virtual view's consistency terms
+    # (L_virtual_con) in a frame where L_virtual_2d sees the subject in two calibrated cameras or more.
+    # 1 = the paper's tie to the per-view bodies; 0 = the fused body follows the cameras' 2D alone,
+    # from the 1-δ filtered start (frames seen by one calibrated camera keep the tie: depth needs it).
+    virtual_con_triangulated: float = 1.0
 
     def with_overrides(self, **changes: object) -> TTAConfig:
         unknown = set(changes) - {f.name for f in dataclasses.fields(self)}
@@ -173,5 +178,14 @@ parameters (its own state), not a learned token, so the paper's CameraHMR column
   mean gap to DLT +0.83 -> +0.36 px (tools/heldout_camera.py); `mvhmr-logs demo` MPJPE / PA-MPJPE
   25.7 / 18.3 -> 26.3 / 18.4 mm (face only 25.4 / 17.9, all 30.9 / 20.2: see landmarks.POINT_SCOPES).
   The synthetic benchmark calls run_tta directly and is unaffected.
+- virtual_con_triangulated = 1 (the paper's tie of the virtual view to the per-view bodies; 0 is
+  ours, `[tta] virtual_con_triangulated = 0`, measured 2026-12-20): cutting the tie where two calibrated
+  cameras see the subject gives `mvhmr-logs demo` seeds 0 / 1 / 2 MPJPE 26.9 / 20.3 / 30.1 -> 21.1 / 19.5 /
+  23.8 mm (PA-MPJPE 19.0 / 15.9 / 21.2 -> 17.5 / 15.0 / 19.8; a factor 0.1: 25.0 / 20.4 / 27.0, 0.3: 26.9 /
+  20.2 / 29.4) and the shared recording's held-out gap to DLT over the body joints +0.12 -> +0.02 px (all
+  joints +0.22 -> +0.21), but the synthetic benchmark (4 scenes, 2-8 views, simulated estimator noise)
+  MPJPE 25.4 -> 30.6 mm (MPVPE 37.6 -> 50.4) and the crossing two-person demo (each hides the other in
+  some views) PA-MPJPE 54.6 / 56.3 -> 65.2 / 68.2 mm. The per-view bodies hold the fused one where the
+  views are few or wrong, so the default keeps the tie.
 Everything else (warm-up 20, clipping 0.1, 200 steps, virtual-view weights, η_virtual) is the paper's.
 """

@@ -220,6 +220,27 @@ def test_first_step_is_scaled_by_the_warmup(anny_body, scene, backbone, config):
         assert config.lr / warmup * 0.9 < step <= config.lr / warmup * 1.001, (warmup, step)
 
 
+def test_the_fused_body_follows_the_cameras_where_two_see_it(anny_body, scene, backbone, config):
+    """virtual_con_triangulated = 0 (ours; the default 1 is the paper's): where two calibrated cameras
+    or more see the subject, the fused body is fitted to their 2D alone (the per-view bodies, however
+    they are fitted, change nothing); a frame that one camera sees keeps the paper's tie to its body."""
+    assert config.virtual_con_triangulated == 1.0
+    lone = scene.frames[1]
+    for camera in ("cam1", "cam2", "cam3"):
+        lone = _without_camera(lone, camera)
+    batch = build_batch([scene.frames[0], lone], anny_body)
+    cfg = config.with_overrides(steps=20, warmup_steps=5, virtual_con_triangulated=0.0)
+    held = cfg.with_overrides(weights=dataclasses.replace(cfg.weights, reg_pose=100 * cfg.weights.reg_pose))
+    a = run_tta(backbone, anny_body, batch, cfg)
+    b = run_tta(backbone, anny_body, batch, held)  # the per-view bodies held to their start
+    col = TERM_NAMES.index("virtual_pose")
+    assert (a.traces[0, :, col] == 0).all() and (a.traces[1, :, col] > 0).all()
+    np.testing.assert_allclose(a.joints3d[0], b.joints3d[0], atol=1e-6)
+    assert np.abs(a.joints3d[1] - b.joints3d[1]).max() > 1e-4
+    tied = run_tta(backbone, anny_body, batch, cfg.with_overrides(virtual_con_triangulated=1.0))
+    assert (tied.traces[0, :, col] > 0).all()
+
+
 def _camera_at_double_resolution(frame, camera: str):
     """The frame with ``camera`` at twice the resolution: same lens and pose, every pixel doubled."""
     cameras, detections, estimates = frame

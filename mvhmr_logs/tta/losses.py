@@ -295,19 +295,24 @@ def virtual_losses(
     else:
         verts = torch.zeros_like(pose)
     reproj = torch.zeros_like(pose)
+    tie = torch.ones_like(pose)  # the factor on the consistency terms, per frame
     if calibrated and w.virtual_2d > 0 and cameras is not None and virtual.keypoints:
         R, t, K = cameras
+        seen = torch.zeros_like(view_mask)
         for layout, term, uv, weight in world_groups:
             if config.use_keypoints if term == "kp" else config.use_anatomical:
                 reproj = reproj + world_reprojection_term(
                     virtual.keypoints[layout], R, t, K, uv, weight, kp_scale
                 )
+                seen = seen | (weight > 0).any(-1)
+        triangulated = seen.sum(1) >= 2
+        tie = torch.where(triangulated, torch.full_like(tie, config.virtual_con_triangulated), tie)
     return torch.stack(
         [
-            w.virtual_orient * orient,
-            w.virtual_pose * pose,
-            w.virtual_betas * shape,
-            w.virtual_vertice * verts,
+            tie * w.virtual_orient * orient,
+            tie * w.virtual_pose * pose,
+            tie * w.virtual_betas * shape,
+            tie * w.virtual_vertice * verts,
             w.virtual_2d * reproj,
         ],
         dim=-1,
