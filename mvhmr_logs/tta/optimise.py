@@ -247,8 +247,9 @@ class _Problem:
         whatever each camera's distance and resolution, as in the triangulation
         (``geometry/triangulation.py``): a detector's errors grow with the person's size in the image.
 
-        Why not every camera's pixel alike: on the shared recording that predicts held-out cameras
-        worse, as a pixel least-squares triangulation does (tools/heldout_camera.py).
+        Why not every camera's pixel alike: on the shared recording a pixel least-squares triangulation
+        predicts held-out cameras worse than the metre one (mean 11.02 against 10.91 px); for the tracks
+        the two weightings are within the run-to-run noise (tools/heldout_camera.py).
         """
         b = self.batch
         depth = (b.R_world_to_cam @ root[:, None, :, None])[..., 0][..., 2] + b.t_world_to_cam[..., 2]
