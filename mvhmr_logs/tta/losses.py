@@ -269,6 +269,7 @@ def virtual_losses(
     world_groups: Sequence[tuple[str, str, torch.Tensor, torch.Tensor]] = (),
     cameras: tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None = None,
     kp_scale: torch.Tensor | None = None,
+    tie: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """L_virtual_con (+ our calibrated L_virtual_2d): the virtual view against each present view j
     → ``[F, len(VIRTUAL_TERMS)]`` (λ applied).
@@ -279,6 +280,7 @@ def virtual_losses(
     ``views``: per-view quantities ``[F, V, ...]``, detached here so no gradient reaches them.
     ``world_groups`` (layout, term, uv ``[F, V, K, 2]``, weight ``[F, V, K]`` zero on views without
     extrinsics), ``cameras`` (R, t world→camera, K_cam) and ``kp_scale`` ``[F, V]`` px feed L_virtual_2d.
+    ``tie`` ``[F]``: a factor on the consistency terms (``TTAConfig.virtual_con_triangulated``; None: 1).
     """
     w = config.weights
     views = views.detached()
@@ -295,18 +297,15 @@ def virtual_losses(
     else:
         verts = torch.zeros_like(pose)
     reproj = torch.zeros_like(pose)
-    tie = torch.ones_like(pose)  # the factor on the consistency terms, per frame
     if calibrated and w.virtual_2d > 0 and cameras is not None and virtual.keypoints:
         R, t, K = cameras
-        seen = torch.zeros_like(view_mask)
         for layout, term, uv, weight in world_groups:
             if config.use_keypoints if term == "kp" else config.use_anatomical:
                 reproj = reproj + world_reprojection_term(
                     virtual.keypoints[layout], R, t, K, uv, weight, kp_scale
                 )
-                seen = seen | (weight > 0).any(-1)
-        triangulated = seen.sum(1) >= 2
-        tie = torch.where(triangulated, torch.full_like(tie, config.virtual_con_triangulated), tie)
+    if tie is None:
+        tie = torch.ones_like(pose)
     return torch.stack(
         [
             tie * w.virtual_orient * orient,

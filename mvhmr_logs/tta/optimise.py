@@ -141,6 +141,15 @@ class _Problem:
             for layout, term, uv, w in self.groups
             if layout in self.loss_layouts
         ]
+        # The factor on the virtual view's consistency terms per frame [F]: config.virtual_con_triangulated
+        # where L_virtual_2d sees the subject in two calibrated cameras or more, else the paper's 1.
+        seen = torch.zeros_like(self.mask)
+        for _, _, _, w in self.world_groups:
+            seen = seen | (w > 0).any(-1)
+        triangulated = (seen.sum(1) >= 2) & self.virtual_2d
+        self.virtual_tie = torch.where(
+            triangulated, torch.full_like(frame_scale[:, 0], config.virtual_con_triangulated), 1.0
+        )
         needs_verts = config.use_consistency or config.use_regulariser or config.use_virtual_view
         if not needs_verts:
             self.vertex_ids: torch.Tensor | None | tuple = ()
@@ -269,6 +278,7 @@ class _Problem:
             world_groups=self.world_groups,
             cameras=(self.batch.R_world_to_cam, self.batch.t_world_to_cam, self.batch.K_cam),
             kp_scale=self.world_scale,
+            tie=self.virtual_tie,
         )
 
     def observations(self, keypoints: dict[str, torch.Tensor]) -> tuple[torch.Tensor, ...]:
