@@ -132,10 +132,9 @@ class _Problem:
             and config.init_strategy != "none"
         )
         has_ext = self.orient_mask[..., None].to(batch.kp_scale.dtype)
-        # L_virtual_2d's per-view scales (px): the frame's mean box side until scale_world_terms.
-        n_ext = has_ext[..., 0].sum(1, keepdim=True).clamp_min(1.0)
-        frame_scale = (batch.kp_scale * has_ext[..., 0]).sum(1, keepdim=True) / n_ext
-        self.world_scale = frame_scale.expand_as(batch.kp_scale)
+        # L_virtual_2d's per-view scales (px), set by scale_world_terms once the subject is placed; the
+        # box sides stay where a view has no extrinsics (its weights are zero there).
+        self.world_scale = batch.kp_scale
         self.world_groups = [
             (layout, term, uv, w * has_ext)
             for layout, term, uv, w in self.groups
@@ -148,7 +147,7 @@ class _Problem:
             seen = seen | (w > 0).any(-1)
         triangulated = (seen.sum(1) >= 2) & self.virtual_2d
         self.virtual_tie = torch.where(
-            triangulated, torch.full_like(frame_scale[:, 0], config.virtual_con_triangulated), 1.0
+            triangulated, torch.full_like(batch.kp_scale[:, 0], config.virtual_con_triangulated), 1.0
         )
         needs_verts = config.use_consistency or config.use_regulariser or config.use_virtual_view
         if not needs_verts:
