@@ -21,7 +21,10 @@ their DLT lands inside the head, where no body surface is; triangulation
 reproduces such biases in an unseen view, a body model cannot.
 
     python tools/heldout_camera.py ../shared/data/pose2sim_single_foxglove.mcap --out heldout/ [--steps N]
-        [--held cam03,cam04] [--smooth-hz 6]
+        [--held cam03,cam04] [--smooth-hz 6] [--config FILE.toml]
+
+``--config`` runs every held-out ``process`` with that settings file (as ``process --config``: ``[tta]``
+and ``[tta.weights]`` included), to score a setting against the same DLT baseline.
 
 ``--smooth-hz`` also scores each run's tracks after ``mvhmr-logs smooth`` (zero-lag Butterworth)
 at that cut-off, as ``smoothed_tracks_median_px``.
@@ -110,7 +113,7 @@ import pyarrow.parquet as pq
 from mvhmr_logs.body.keypoints import COCO17, get_layout
 from mvhmr_logs.detect import make_detector
 from mvhmr_logs.detect.selection import SubjectSelector
-from mvhmr_logs.export.options import ProcessOptions
+from mvhmr_logs.export.options import load_options
 from mvhmr_logs.export.smoothing import smooth_tracks_file
 from mvhmr_logs.export.views import point_errors, project_into
 from mvhmr_logs.geometry.triangulation import triangulate_keypoints
@@ -177,6 +180,7 @@ def main() -> None:
         default=None,
         help="also score the tracks after `mvhmr-logs smooth` at this cut-off",
     )
+    parser.add_argument("--config", type=Path, default=None, help="settings file for each process run")
     args = parser.parse_args()
 
     t0 = time.perf_counter()
@@ -200,17 +204,20 @@ def main() -> None:
         out = args.out / f"without_{held}"
         t1 = time.perf_counter()
         process(
-            ProcessOptions(
-                input=args.recording,
-                out_dir=out,
-                cameras=others,
-                steps=args.steps,
-                end_s=args.end,
-                every=args.every,
-                detector=args.detector,
-                batch_frames=args.batch_frames,
-                rrd_images="none",
-                quiet=True,
+            load_options(
+                args.recording,
+                {
+                    "out_dir": out,
+                    "cameras": ",".join(others),
+                    "steps": args.steps,
+                    "end_s": args.end,
+                    "every": args.every,
+                    "detector": args.detector,
+                    "batch_frames": args.batch_frames,
+                    "rrd_images": "none",
+                    "quiet": True,
+                },
+                args.config,
             )
         )
         tracks = pq.read_table(out / "tracks.parquet")
