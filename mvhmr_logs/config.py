@@ -185,7 +185,9 @@ parameters (its own state), not a learned token, so the paper's CameraHMR column
   20.2 / 29.4) and the shared recording's held-out gap to DLT over the body joints +0.12 -> +0.02 px (all
   joints +0.22 -> +0.21), but the synthetic benchmark (4 scenes, 2-8 views, simulated estimator noise)
   MPJPE 25.4 -> 30.6 mm (MPVPE 37.6 -> 50.4) and the crossing two-person demo (each hides the other in
-  some views) PA-MPJPE 54.6 / 56.3 -> 65.2 / 68.2 mm. The per-view bodies hold the fused one where the
-  views are few or wrong, so the default keeps the tie.
+  some views) PA-MPJPE 54.6 / 56.3 -> 65.2 / 68.2 mm. On 8 synthetic scenes (seed 0; 2, 3, 5, 5, 6, 6, 7,
+  8 views) it costs MPJPE in six, the 6- and 7-view ones too (mean 17.7 -> 20.9 mm, MPVPE 25.3 -> 37.2), so
+  no view count alone says where it is safe. The per-view bodies hold the fused one where the views are
+  few or wrong, so the default keeps the tie.
 Everything else (warm-up 20, clipping 0.1, 200 steps, virtual-view weights, η_virtual) is the paper's.
 """

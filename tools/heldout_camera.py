@@ -45,7 +45,10 @@ every frame set. Same day, same machine: with the new triangulation but every ca
 L_virtual_2d, 13.28, 6.86, 15.39, 8.96 (+0.21; body joints +0.12); with the translation's Huber threshold
 still in pixels, 13.00, 6.60, 15.67, 8.82 (+0.11; body joints -0.06). Runs that differ this little move
 single cameras by 0.3-0.5 px. In cam04 the face points and shoulders sit 1.5-2.5 px lower in the image than
-DLT's, the right knee 5 px lower over frames 30-59, where cam03 does not see it.
+DLT's, the right knee 5 px lower over frames 30-59, where cam03 does not see it. Rerun the same day on a fresh
+machine of the same kind (commit b28e444): cam01 13.46, cam02 6.46, cam03 15.64, cam04 8.90 (+0.21 px); body
+joints 13.29, 6.11, 15.34, 7.08 (+0.08 px); per joint the shoulders (9.45 / 8.37, 11.38 / 10.36), the right
+ear (11.68 / 10.56) and the right knee (10.90 / 9.27) trail most, the right hip leads (10.59 / 13.15).
 
 Measured again on another 2-core machine (AMD EPYC, AVX2; 2026-12-18), where float rounding, and so the
 detections and the fits, differ a little: cam01 13.25 / 13.35, cam02 6.63 / 6.99, cam03 15.64 / 15.32,
