@@ -18,13 +18,14 @@ import itertools
 import json
 import shutil
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pyarrow.parquet as pq
 import torch
 
 from mvhmr_logs.backbones.base import Backbone
@@ -33,11 +34,12 @@ from mvhmr_logs.body.keypoints import get_layout
 from mvhmr_logs.config import TTAConfig, tta_defaults
 from mvhmr_logs.detect.base import Detector
 from mvhmr_logs.errors import ConfigError, InputError
-from mvhmr_logs.export.chunked import ChunkRecord, plan_chunks
+from mvhmr_logs.export.chunked import ChunkRecord, chunk_predecessors, plan_chunks
 from mvhmr_logs.export.options import ProcessOptions
 from mvhmr_logs.export.parquet import TraceRows, TracksWriter, finite_rows, tracks_metadata
 from mvhmr_logs.export.rrd import APPLICATION_ID, BodyVisual, FrameVisual, RrdWriter, frame_name, thumbnail
 from mvhmr_logs.export.runinfo import RunStats, write_run_json
+from mvhmr_logs.export.stitching import ENDS_KEY, SEGMENT_KEY, person_ends
 from mvhmr_logs.export.views import reproject_all
 from mvhmr_logs.ingest import IngestOptions, open_recording
 from mvhmr_logs.tta.landmarks import FACE_POINTS
@@ -51,6 +53,8 @@ LANDMARKS_FILE = "landmarks.json"  # the run's landmark self-calibration, reused
 RIG_FILE = "rig.json"  # a self-calibrated run's recovered camera poses, reused on resume
 LOCK_FILE = ".lock"  # held by the process that owns the run
 PEOPLE_KEY = "people"  # a chunk record's people tracker state (--max-people > 1)
+FOLLOWS = "follows"  # take_up_tracking: this process fitted the chunk just before
+NEW_SEGMENT = "new segment"  # take_up_tracking: the chunk before is another process's
 RIG_SEGMENTS = tuple(  # keypoint pairs a person keeps at one distance, for the recovered rig's scale
     (f"{side}_{a}", f"{side}_{b}")
     for side in ("left", "right")
@@ -150,6 +154,8 @@ class Pipeline:
         self.tta_config = tta_config
         self._selector: Any = None
         self._people_state: dict[str, Any] | None = None  # restored on resume, taken up by the tracker
+        # the tracking segment (export/stitching.py) this process's tracker is in; first: ids are final
+        self.segment: dict[str, Any] = {"start": 0, "first": True}
 
     def select(self, frameset: FrameSet, detections: Detections) -> dict[int, Detections]:
         """Person id → that person's detections (first in each view that sees them): subject selection
@@ -183,6 +189,21 @@ class Pipeline:
     def restore_people(self, state: dict[str, Any] | None) -> None:
         """Go on tracking the people of ``state`` (``people_state`` of the last finished chunk)."""
         self._selector, self._people_state = None, state
+
+    def take_up_tracking(self, first_frame: int, before: ChunkRecord | None | str) -> None:
+        """Where the tracking of the chunk starting at ``first_frame`` comes from: ``before`` the
+        finished chunk just before it (go on with its people and tracking segment), None (the chunk
+        begins the run: the run's first segment), or ``FOLLOWS`` (this process fitted the chunk just
+        before: nothing changes). Anything else starts a new segment, whose ids are stitched on
+        (export/stitching.py)."""
+        if before == FOLLOWS:
+            return
+        if isinstance(before, ChunkRecord):
+            self.restore_people(before.info.get(PEOPLE_KEY))
+            self.segment = before.info.get(SEGMENT_KEY, {"start": before.first_frame, "first": True})
+        else:
+            self.restore_people(None)
+            self.segment = {"start": int(first_frame), "first": before is None}
 
     def process_chunk(
         self, framesets: Sequence[FrameSet], stats: RunStats, timer: _Timer, want_images: bool
@@ -658,7 +679,8 @@ def _open_run(options: ProcessOptions, owner: bool) -> _Run:
         body_pose_joint_names=body.body_pose_joint_names,
         shape_names=body.shape_names,
     )
-    tracks = TracksWriter(options.output_dir, metadata, consolidate=owner)
+    several = options.max_people > 1
+    tracks = TracksWriter(options.output_dir, metadata, consolidate=owner, several_people=several)
     tracks.check_resumable()
     reference = "world" if mode == "calibrated" else frame_name(cameras[sorted(cameras)[0]])
     rrd = RrdWriter(
@@ -674,9 +696,12 @@ def _open_run(options: ProcessOptions, owner: bool) -> _Run:
     return _Run(options, ingest, rec, mode, device, cameras, stages, tracks, rrd)
 
 
-def _run_chunk(run: _Run, chunk: Sequence[FrameSet], index: int, ingest_s: float) -> RunStats:
+def _run_chunk(
+    run: _Run, chunk: Sequence[FrameSet], index: int, ingest_s: float, before: ChunkRecord | None | str
+) -> RunStats:
     """Fit one chunk and write its parts (run.rrd's first, the tracks part, the resume record,
-    last); returns the chunk's counters. ``ingest_s``: the time spent reading it."""
+    last); returns the chunk's counters. ``ingest_s``: the time spent reading it; ``before``: what
+    the chunk's tracking follows (``Pipeline.take_up_tracking``)."""
     stats = RunStats()
     ctimer = _Timer(stats)
     t_chunk = time.perf_counter()
@@ -684,12 +709,16 @@ def _run_chunk(run: _Run, chunk: Sequence[FrameSet], index: int, ingest_s: float
     stats.timings_s["ingest"] = ingest_s
     stats.timings_s["total"] += ingest_s
     assert run.stages is not None, "a run's owner hands its stages back only when workers fit"
+    run.stages.take_up_tracking(chunk[0].frame_index, before)
     rows, traces, visuals, result = run.stages.process_chunk(
         chunk, stats, ctimer, want_images=run.options.rrd_images != "none"
     )
     if result is not None:
         run.tracks.set_joint_names(result.joint_names)
     fused_rows = len(rows)
+    # a later tracking segment's ids are its own until the owner stitches them (export/stitching.py),
+    # so its bodies and loss curves reach run.rrd from the stitched tracks (_log_stitched_people)
+    ids_final = run.options.max_people == 1 or run.stages.segment["first"]
     with ctimer("export"):
         rows, traces = finite_rows(rows, traces, run.tracks.nan_report)
         finite = {(r.frame_index, r.person_id) for r in rows}
@@ -698,10 +727,12 @@ def _run_chunk(run: _Run, chunk: Sequence[FrameSet], index: int, ingest_s: float
             # a dropped (non-finite) fit hides that frame set's fits, every person's
             if any((visual.frame_index, b.person_id) not in finite for b in visual.bodies):
                 visual.bodies, visual.fitted = (), {}
+            if not ids_final:
+                visual.bodies = ()
             run.rrd.log_frame(visual)
         stamps = {v.frame_index: v.timestamp_ns for v in visuals}
         for tr in traces:
-            if tr.frame_index in stamps:  # the frame sets run.rrd shows
+            if tr.frame_index in stamps and ids_final:  # the frame sets run.rrd shows
                 run.rrd.log_losses(tr.frame_index, stamps[tr.frame_index], tr.person_id, tr.losses)
         run.rrd.end_chunk()
     dropped = fused_rows - len(rows)
@@ -712,17 +743,22 @@ def _run_chunk(run: _Run, chunk: Sequence[FrameSet], index: int, ingest_s: float
     stats.timings_s["total"] += time.perf_counter() - t_chunk
     info = stats.to_json()
     people = run.stages.people_state()
-    if people is not None:  # where a resume picks the people up again
+    if people is not None:  # where a resume picks the people up again, and what stitching needs
         info[PEOPLE_KEY] = people
+        info[SEGMENT_KEY] = dict(run.stages.segment)
+        info[ENDS_KEY] = person_ends(rows)
     record = ChunkRecord(index, chunk[0].frame_index, chunk[-1].frame_index, info)
     run.tracks.write_chunk(record, rows, traces)
     return stats
 
 
-def process_chunks(options: ProcessOptions, plan: Sequence[tuple[int, int]]) -> list[tuple[int, int, str]]:
+def process_chunks(
+    options: ProcessOptions, plan: Sequence[tuple[int, int]], before: Mapping[int, ChunkRecord | None]
+) -> list[tuple[int, int, str]]:
     """A distributed worker's share of a run: the planned ``(first_frame, last_frame)`` chunks of
     ``options``' run, written as parts into its output folder with the landmark calibration the run's
-    owner saved there (``process`` made both). Returns the rows dropped as non-finite."""
+    owner saved there (``process`` made both); ``before``: the run's ``chunk_predecessors``. Returns
+    the rows dropped as non-finite."""
     run = _open_run(options, owner=False)
     if run.mode == "self-calibrated":
         _rig(run, None, run.out / RIG_FILE, True, lambda text: None)
@@ -730,8 +766,18 @@ def process_chunks(options: ProcessOptions, plan: Sequence[tuple[int, int]]) -> 
     reading = RunStats()
     timer = _Timer(reading)
     for n, chunk in enumerate(_planned_chunks(run.rec.iter_framesets(), plan, reading, timer)):
-        _run_chunk(run, chunk, n, reading.timings_s.pop("ingest", 0.0))
+        _run_chunk(run, chunk, n, reading.timings_s.pop("ingest", 0.0), _before(chunk, before, n))
     return list(run.tracks.nan_report.dropped)
+
+
+def _before(chunk: Sequence[FrameSet], predecessors: Mapping[int, ChunkRecord | None], n: int) -> Any:
+    """What the ``n``-th chunk a process fits follows (``Pipeline.take_up_tracking``): the finished
+    chunk or the run's start of ``predecessors``, else the process's previous chunk, or for its
+    first, another process's."""
+    first = chunk[0].frame_index
+    if first in predecessors:
+        return predecessors[first]
+    return FOLLOWS if n > 0 else NEW_SEGMENT
 
 
 def _clear_outputs(out: Path) -> None:
@@ -809,9 +855,9 @@ def _process_locked(options: ProcessOptions, progress: Any, t0: float) -> Proces
         progress.start(total if isinstance(total, int) else None, done=totals.framesets_read)
 
     landmarks = _landmarks(run.stages, options, run.ingest, total, out / LANDMARKS_FILE, bool(finished), say)
-    if finished and run.stages is not None:
-        run.stages.restore_people(max(finished, key=lambda c: c.last_frame).info.get(PEOPLE_KEY))
-    plan = plan_chunks(rec.frame_indices(), options.batch_frames, finished)
+    frame_order = rec.frame_indices()
+    plan = plan_chunks(frame_order, options.batch_frames, finished)
+    before = chunk_predecessors(frame_order, plan, finished)
 
     def status(state: str, stats: RunStats) -> dict[str, Any]:
         extra = _extra(run.mode, run.device, rec, summary, tracks, resumed_after, landmarks)
@@ -838,7 +884,7 @@ def _process_locked(options: ProcessOptions, progress: Any, t0: float) -> Proces
             status("running", totals)
 
         try:
-            dropped = run_distributed(options, plan, process_chunks, chunk_done)
+            dropped = run_distributed(options, plan, process_chunks, chunk_done, before)
         finally:  # what the workers finished is kept, and a rerun goes on from there
             tracks.consolidate()
         tracks.nan_report.dropped += dropped
@@ -846,7 +892,8 @@ def _process_locked(options: ProcessOptions, progress: Any, t0: float) -> Proces
         this_run = RunStats()
         timer = _Timer(this_run)
         for n, chunk in enumerate(_planned_chunks(rec.iter_framesets(), plan, this_run, timer)):
-            stats = _run_chunk(run, chunk, len(finished) + n, this_run.timings_s.pop("ingest", 0.0))
+            ingest_s = this_run.timings_s.pop("ingest", 0.0)
+            stats = _run_chunk(run, chunk, len(finished) + n, ingest_s, _before(chunk, before, n))
             totals.merge(stats)
             if progress is not None:
                 progress.advance(len(chunk), f"{totals.rows} rows")
@@ -855,7 +902,9 @@ def _process_locked(options: ProcessOptions, progress: Any, t0: float) -> Proces
                 raise SimulatedCrash(f"simulated crash after {n + 1} chunk(s)")
     if not finished and not plan:  # nothing at all: still leave a valid, empty tracks.parquet
         tracks.write_chunk(ChunkRecord(0, -1, -1, RunStats().to_json()), [], [])
+    records = tracks.finished_chunks()
     tracks.finish(keep_parts=options.keep_parts)
+    _log_stitched_people(run, records)
     run.rrd.finish(keep_parts=options.keep_parts)
     if progress is not None:
         progress.stop()
@@ -865,6 +914,62 @@ def _process_locked(options: ProcessOptions, progress: Any, t0: float) -> Proces
         say(f"warning: {tracks.nan_report.summary()}")
     totals.timings_s["wall_this_run"] = time.perf_counter() - t0
     return ProcessResult(out, status("complete", totals), resumed_after)
+
+
+def _log_stitched_people(run: _Run, records: Sequence[ChunkRecord]) -> None:
+    """run.rrd's bodies and loss curves of the chunks tracked after the run's first tracking segment
+    (distributed runs with several people), from the stitched tracks.parquet and traces.parquet:
+    their chunks' parts left them out, their ids being the segment's own. The meshes are the body
+    model posed by the stored parameters."""
+    segments = [(r, r.info.get(SEGMENT_KEY)) for r in records]
+    later = [(r.first_frame, r.last_frame) for r, segment in segments if segment and not segment["first"]]
+    if not later:
+        return
+    if run.stages is not None:
+        body = run.stages.body_model
+    else:
+        from mvhmr_logs.body import load_body_model
+
+        body = load_body_model(run.options.body_model, smpl_model_path=run.options.smpl_model, device="cpu")
+    per_step = ("frame_index", "person_id", "step")
+
+    def people() -> Iterator[Any]:
+        for first, last in later:
+            within = [("frame_index", ">=", first), ("frame_index", "<=", last)]
+            rows = pq.read_table(run.out / "tracks.parquet", filters=within).to_pylist()
+            rows = [r for r in rows if run.options.in_rrd(r["frame_index"])]
+            if not rows:
+                continue
+            traces = pq.read_table(run.out / "traces.parquet", filters=within).to_pandas()
+            curves = dict(iter(traces.sort_values("step").groupby(["frame_index", "person_id"])))
+            for row, vertices in zip(rows, _posed_vertices(body, rows), strict=True):
+                curve = curves.get((row["frame_index"], row["person_id"]))
+                losses = {} if curve is None else {t: curve[t].to_numpy() for t in curve if t not in per_step}
+                joints = np.asarray(row["joints3d"])
+                visual = BodyVisual(row["person_id"], row["frame_of_reference"], joints, vertices)
+                yield row["frame_index"], row["timestamp_ns"], visual, losses
+
+    run.rrd.write_people(people())
+
+
+def _posed_vertices(body: BodyModel, rows: Sequence[dict[str, Any]]) -> np.ndarray:
+    """The mesh (V, 3) of each track row (metres, in its frame of reference): ``body`` posed by the
+    row's axis-angle ``global_orient`` and ``body_pose``, ``shape`` and ``transl``."""
+    device = body.faces.device
+
+    def column(name: str, *shape: int) -> torch.Tensor:
+        values = np.asarray([r[name] for r in rows], dtype=np.float32).reshape(len(rows), *shape)
+        return torch.as_tensor(values, device=device)
+
+    with torch.no_grad():
+        out = body(
+            column("global_orient", 3),
+            column("body_pose", -1, 3),
+            column("shape", -1),
+            column("transl", 3),
+            rotation="axis_angle",
+        )
+    return out.vertices.cpu().numpy()
 
 
 def _landmarks(

@@ -161,7 +161,7 @@ def test_ray_workers_give_the_tracks_of_one(scene, one_process, tmp_path) -> Non
     _assert_same_tracks(one_process, tmp_path)
 
 
-def _work_failing_on_frame_3(options: ProcessOptions, share: list[tuple[int, int]]) -> list:
+def _work_failing_on_frame_3(options: ProcessOptions, share: list[tuple[int, int]], handed: object) -> list:
     """A worker's stand-in: marks each chunk it was given, fails on the share holding frame 3."""
     for first, _ in share:
         (options.output_dir / f"done-{first}").touch()

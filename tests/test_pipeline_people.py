@@ -13,7 +13,6 @@ from pipeline_scene import FRAMES, NO_PERSON, ONE_VIEW, project, scene_options, 
 from mvhmr_logs.detect.rig import Rig, poses_in_frame_of
 from mvhmr_logs.errors import ConfigError
 from mvhmr_logs.export.chunked import read_record
-from mvhmr_logs.export.options import ProcessOptions
 from mvhmr_logs.export.rrd import rows_per_entity
 from mvhmr_logs.pipeline import PEOPLE_KEY, RIG_FILE, SimulatedCrash, process
 
@@ -104,12 +103,35 @@ def test_interrupted_run_resumes_with_the_same_people(scene, run, tmp_path) -> N
         np.testing.assert_allclose(np.asarray(a["joints3d"]), np.asarray(b["joints3d"]), atol=1e-5)
 
 
-def test_several_people_need_camera_poses_and_one_process(scene, tmp_path) -> None:
+def test_several_people_need_camera_poses(scene, tmp_path) -> None:
     path, _ = scene
     with pytest.raises(ConfigError, match="runs calibration-free"):
         process(scene_options(path, tmp_path, max_people=2, mode="calibration-free"))
-    with pytest.raises(ConfigError, match="drop --workers"):
-        ProcessOptions(input=path, out_dir=tmp_path, max_people=2, workers=2)
+
+
+def test_two_workers_give_the_people_and_ids_of_one_process(scene, run, tmp_path) -> None:
+    """The second worker tracks its share afresh under ids of its own; the owner stitches them on
+    (export/stitching.py), in tracks, traces and run.rrd alike."""
+    path, _ = scene
+    # one chunk per frame set: shares 0-2 and 3-4, the second tracked from scratch at frame 3
+    options = scene_options(path, tmp_path, max_people=2, tta=NO_LANDMARKS, batch_frames=1)
+    result = process(dataclasses.replace(options, workers=2, worker_threads=1))
+    assert result.run["workers"] == 2
+    full = pq.read_table(run.out_dir / "tracks.parquet").to_pylist()
+    shared = pq.read_table(tmp_path / "tracks.parquet").to_pylist()
+    assert [(r["frame_index"], r["person_id"]) for r in shared] == [
+        (r["frame_index"], r["person_id"]) for r in full
+    ]
+    for a, b in zip(full, shared, strict=True):
+        np.testing.assert_allclose(np.asarray(a["joints3d"]), np.asarray(b["joints3d"]), atol=1e-4)
+    traces = [pq.read_table(d / "traces.parquet").to_pandas() for d in (run.out_dir, tmp_path)]
+    final = [t.groupby(["frame_index", "person_id"])["total"].last() for t in traces]
+    assert final[0].index.equals(final[1].index)
+    np.testing.assert_allclose(final[0].to_numpy(), final[1].to_numpy(), rtol=1e-3)
+    # every person's bodies and loss curves in run.rrd as one process logs them
+    counts = [rows_per_entity(d / "run.rrd") for d in (run.out_dir, tmp_path)]
+    people = [{e: n for e, n in c.items() if "person_" in e} for c in counts]
+    assert people[0] == people[1] and len(people[0]) > 6
 
 
 def test_self_calibrated_rig_from_two_people(scene, tmp_path) -> None:
@@ -138,3 +160,30 @@ def test_self_calibrated_rig_from_two_people(scene, tmp_path) -> None:
         assert px < MAX_MEDIAN_REPROJECTION_PX, (row["frame_index"], row["person_id"], px)
     assert sorted(len(s) for s in person_of_id.values()) == [1, 1]
     assert person_of_id[0] != person_of_id[1]
+
+
+def test_a_mesh_reposed_from_a_track_row_is_the_fitted_mesh(anny_body) -> None:
+    """The stitched people's meshes in run.rrd come from the rows' parameters (_posed_vertices)."""
+    import roma
+    import torch
+
+    from mvhmr_logs.pipeline import _posed_vertices
+
+    gen = torch.Generator().manual_seed(0)
+    joints = anny_body.num_body_joints
+    orient = roma.rotvec_to_rotmat(0.5 * torch.randn(2, 3, generator=gen))
+    pose = roma.rotvec_to_rotmat(0.3 * torch.randn(2, joints, 3, generator=gen))
+    shape = 0.5 * torch.randn(2, anny_body.shape_dim, generator=gen)
+    transl = torch.tensor([[0.5, -1.0, 3.0], [2.0, 0.1, 4.0]])
+    fitted = anny_body(orient, pose, shape, transl, rotation="rotmat").vertices
+    rows = [
+        {
+            "global_orient": roma.rotmat_to_rotvec(orient[i]).numpy(),
+            "body_pose": roma.rotmat_to_rotvec(pose[i]).numpy().reshape(-1),
+            "shape": shape[i].numpy(),
+            "transl": transl[i].numpy(),
+        }
+        for i in range(2)
+    ]
+    error_m = np.abs(_posed_vertices(anny_body, rows) - fitted.numpy()).max()
+    assert error_m < 1e-4

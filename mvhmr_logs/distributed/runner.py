@@ -11,6 +11,8 @@ on a filesystem every node sees.
 
 Each worker starts its share like a resumed run: the subject tracking begins afresh at its first
 chunk. A chunk's fit does not depend on other chunks, so the tracks equal those of one process.
+With several people each share's tracker has ids of its own, which the owner stitches on
+(export/stitching.py).
 """
 
 from __future__ import annotations
@@ -83,7 +85,8 @@ class PartsWatcher:
                     self.on_chunk(read_record(part))
 
 
-Work = Callable[[ProcessOptions, list[Chunk]], Dropped]  # a module-level function: it is pickled by name
+# a module-level function (it is pickled by name): (options, share, what every worker is handed)
+Work = Callable[[ProcessOptions, list[Chunk], Any], Dropped]
 
 
 def worker_device(device: str, index: int, gpus: int) -> str:
@@ -95,7 +98,12 @@ def worker_device(device: str, index: int, gpus: int) -> str:
 
 
 def _work(
-    work: Work, options: ProcessOptions, share: list[Chunk], threads: int, index: int | None = None
+    work: Work,
+    options: ProcessOptions,
+    share: list[Chunk],
+    handed: Any,
+    threads: int,
+    index: int | None = None,
 ) -> Dropped:
     """One worker: its share of the plan, on ``threads`` torch threads; ``index``: the local worker's
     number, to spread local workers over this machine's GPUs (None on Ray, which assigns GPUs itself)."""
@@ -106,7 +114,7 @@ def _work(
         gpus = torch.cuda.device_count() if torch.cuda.is_available() else 0
         options = dataclasses.replace(options, device=worker_device(options.device, index, gpus))
         threading.Thread(target=_end_when_orphaned, args=(os.getppid(),), daemon=True).start()
-    return work(options, share)
+    return work(options, share, handed)
 
 
 def _end_when_orphaned(owner: int) -> None:
@@ -122,19 +130,20 @@ def run_distributed(
     plan: Sequence[Chunk],
     work: Work,
     on_chunk: Callable[[ChunkRecord], None] | None = None,
+    handed: Any = None,
 ) -> Dropped:
-    """Run ``work`` on shares of ``plan``'s chunks in ``options.workers`` workers (``options.executor``);
-    ``on_chunk`` gets each chunk's record as its tracks part appears. Returns the rows the workers
-    dropped as non-finite. A worker's error is raised once every other worker has finished its share
-    (their chunks are kept)."""
+    """Run ``work`` on shares of ``plan``'s chunks in ``options.workers`` workers (``options.executor``),
+    each also handed ``handed`` (picklable); ``on_chunk`` gets each chunk's record as its tracks part
+    appears. Returns the rows the workers dropped as non-finite. A worker's error is raised once
+    every other worker has finished its share (their chunks are kept)."""
     options = absolute_paths(options)
     shares = split_plan(plan, options.workers)
     threads = threads_per_worker(options, len(shares))
     watcher = PartsWatcher(options.output_dir / "tracks.parts", on_chunk)
     if options.executor == "ray":
-        results = _on_ray(work, options, shares, threads, watcher)
+        results = _on_ray(work, options, shares, handed, threads, watcher)
     else:
-        results = _on_processes(work, options, shares, threads, watcher)
+        results = _on_processes(work, options, shares, handed, threads, watcher)
     watcher.poll()
     errors = [r for r in results if isinstance(r, BaseException)]
     if errors:
@@ -143,12 +152,19 @@ def run_distributed(
 
 
 def _on_processes(
-    work: Work, options: ProcessOptions, shares: list[list[Chunk]], threads: int, watcher: PartsWatcher
+    work: Work,
+    options: ProcessOptions,
+    shares: list[list[Chunk]],
+    handed: Any,
+    threads: int,
+    watcher: PartsWatcher,
 ) -> list[Any]:
     # spawn: a fork of a process holding torch threads and open files is not safe
     context = multiprocessing.get_context("spawn")
     with ProcessPoolExecutor(len(shares), mp_context=context) as pool:
-        futures = [pool.submit(_work, work, options, share, threads, i) for i, share in enumerate(shares)]
+        futures = [
+            pool.submit(_work, work, options, share, handed, threads, i) for i, share in enumerate(shares)
+        ]
         pending = set(futures)
         try:
             while pending:
@@ -173,7 +189,12 @@ def _outcome(error: BaseException | None, future: Any) -> Any:
 
 
 def _on_ray(
-    work: Work, options: ProcessOptions, shares: list[list[Chunk]], threads: int, watcher: PartsWatcher
+    work: Work,
+    options: ProcessOptions,
+    shares: list[list[Chunk]],
+    handed: Any,
+    threads: int,
+    watcher: PartsWatcher,
 ) -> list[Any]:
     try:
         import ray  # noqa: PLC0415
@@ -185,7 +206,7 @@ def _on_ray(
         options.device == "auto" and ray.cluster_resources().get("GPU", 0) > 0
     )
     task = ray.remote(num_cpus=threads, num_gpus=1 if wants_gpu else 0, max_retries=0)(_work)
-    refs = [task.remote(work, options, share, threads) for share in shares]
+    refs = [task.remote(work, options, share, handed, threads) for share in shares]
     pending = list(refs)
     try:
         while pending:

@@ -24,7 +24,7 @@ import json
 import os
 import shutil
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -32,6 +32,8 @@ from typing import Any
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
+
+from mvhmr_logs.export.stitching import segment_start, stitch_person_ids
 
 CHUNK_KEY = b"mvhmr_chunk"
 PART_DIGITS = 9  # part names sort in frame order up to a billion frame sets
@@ -70,6 +72,23 @@ def plan_chunks(
     return plan
 
 
+def chunk_predecessors(
+    frame_indices: Sequence[int], plan: Sequence[tuple[int, int]], finished: Sequence[ChunkRecord]
+) -> dict[int, ChunkRecord | None]:
+    """What comes before each planned chunk that does not follow the planned chunk before it: the
+    finished chunk just before it, or None where it begins the run (keyed by its first frame)."""
+    position = {int(f): i for i, f in enumerate(frame_indices)}
+    ends = {record.last_frame: record for record in finished}
+    out: dict[int, ChunkRecord | None] = {}
+    for first, _ in plan:
+        p = position[first]
+        if p == 0:
+            out[first] = None
+        elif int(frame_indices[p - 1]) in ends:
+            out[first] = ends[int(frame_indices[p - 1])]
+    return out
+
+
 def read_record(part: Path) -> ChunkRecord:
     """The record a finished part carries in its metadata (the schema is read, not the rows)."""
     raw = json.loads((pq.read_schema(part).metadata or {})[CHUNK_KEY])
@@ -101,6 +120,7 @@ class ChunkedParquetFile:
         self.metadata = dict(metadata)
         self.max_consolidate_fraction = max_consolidate_fraction
         self.consolidate_while_writing = consolidate
+        self.stitch_people = False  # several people: one id per person over all tracking segments
         self._last_consolidate_s = 0.0
         self._since_consolidate_s = 0.0
         self._last_write_t = time.perf_counter()
@@ -159,11 +179,17 @@ class ChunkedParquetFile:
             self.consolidate()
 
     def consolidate(self) -> None:
-        """Rebuild ``path`` from all parts (streamed part by part) and rename it into place."""
+        """Rebuild ``path`` from all parts (streamed part by part) and rename it into place; with
+        ``stitch_people``, the person ids of every tracking segment made the run's (export/stitching.py)."""
         start = time.perf_counter()
         parts = self.part_paths()
         if not parts:
             return
+        run_ids = None
+        if self.stitch_people:
+            infos = [read_record(p).info for p in parts]
+            stitched = stitch_person_ids(infos)
+            run_ids = [stitched.get(segment_start(info), {}) for info in infos]
         with_rows = [p for p in parts if pq.ParquetFile(p).metadata.num_rows > 0]
         # empty parts (chunks where nobody was seen) may lack data-dependent columns
         schema = pq.read_schema(with_rows[0] if with_rows else parts[0])
@@ -171,10 +197,12 @@ class ChunkedParquetFile:
         schema = schema.remove_metadata().with_metadata(meta)
         tmp = self.path.with_name(self.path.name + ".tmp")
         with pq.ParquetWriter(tmp, schema) as writer:
-            for part in parts:
+            for k, part in enumerate(parts):
                 table = pq.read_table(part)
                 if table.num_rows == 0:
                     continue
+                if run_ids is not None:
+                    table = _renumbered(table, run_ids[k])
                 writer.write_table(table.replace_schema_metadata(meta).select(schema.names).cast(schema))
         os.replace(tmp, self.path)
         self._last_consolidate_s = time.perf_counter() - start
@@ -187,3 +215,16 @@ class ChunkedParquetFile:
             return
         if not keep_parts:
             shutil.rmtree(self.parts_dir, ignore_errors=True)
+
+
+def _renumbered(table: pa.Table, ids: Mapping[int, int]) -> pa.Table:
+    """``table`` with its ``person_id`` column mapped through ``ids`` (ids not in it are kept), its
+    rows in the order of a part's (frame, then person, then the columns after them)."""
+    if all(k == v for k, v in ids.items()):
+        return table
+    column = table.schema.get_field_index("person_id")
+    old = table.column(column).to_numpy()
+    new = np.array([ids.get(int(p), int(p)) for p in old], dtype=old.dtype)
+    table = table.set_column(column, table.schema.field(column), pa.array(new))
+    keys = [k for k in ("frame_index", "person_id", "step") if k in table.schema.names]
+    return table.sort_by([(k, "ascending") for k in keys])

@@ -93,11 +93,6 @@ class ProcessOptions:
             raise ConfigError(f"--subject-height is in metres (0.5 to 2.5), got {self.subject_height_m}")
         if self.steps is not None and self.steps < 0:
             raise ConfigError(f"--steps must be >= 0, got {self.steps}")
-        if self.max_people > 1 and self.workers > 1:
-            raise ConfigError(
-                f"--max-people {self.max_people} runs in one process (person ids follow people through "
-                "time, chunk after chunk); drop --workers"
-            )
 
     def in_rrd(self, frame_index: int) -> bool:
         """Whether run.rrd shows this frame set: every ``rrd_every``-th of those the run keeps

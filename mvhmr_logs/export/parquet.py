@@ -172,13 +172,17 @@ class TracksWriter:
     a resume must use the same ``metadata["config"]`` (else ``ConfigError``).
     """
 
-    def __init__(self, out_dir: Path, metadata: dict[str, str], consolidate: bool = True) -> None:
+    def __init__(
+        self, out_dir: Path, metadata: dict[str, str], consolidate: bool = True, several_people: bool = False
+    ) -> None:
         self.out_dir = Path(out_dir)
         self.out_dir.mkdir(parents=True, exist_ok=True)
         self.tracks = ChunkedParquetFile(self.out_dir / "tracks.parquet", metadata, consolidate=consolidate)
         self.traces = ChunkedParquetFile(
             self.out_dir / "traces.parquet", {"config": metadata["config"]}, consolidate=consolidate
         )
+        # several people: the parts' person ids are their tracking segment's, stitched when consolidated
+        self.tracks.stitch_people = self.traces.stitch_people = several_people
         self.nan_report = NanReport()
         self._loss_terms: tuple[str, ...] | None = None
 

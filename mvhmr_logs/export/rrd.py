@@ -39,7 +39,7 @@ import os
 import shutil
 import subprocess
 import sys
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -91,6 +91,7 @@ def person_colors(person_id: int) -> tuple[tuple[int, int, int], tuple[int, int,
 
 
 MERGE_FRACTION = 0.25
+PEOPLE_PART = "people.rrd"  # run.parts' bodies and loss curves under stitched person ids (write_people)
 MERGE_BATCH = 256  # files per `rerun rrd merge` call when rebuilding (bounded command lines)
 
 
@@ -107,6 +108,10 @@ class BodyVisual:
     frame_of_reference: str
     joints3d: np.ndarray
     vertices: np.ndarray | None = None
+
+
+# write_people: (frame_index, timestamp_ns, the body under its run id, its loss curves or {})
+StitchedPerson = tuple[int, int, BodyVisual, Mapping[str, np.ndarray]]
 
 
 @dataclass
@@ -204,6 +209,8 @@ class RrdWriter:
         self._unmerged: list[Path] = []  # parts this writer finished since its last merge
         self._tf_logged = False
         self._faces_logged: set[int] = set()
+        if merge:  # the stitched people are rewritten whole by the run that finishes (write_people)
+            (self.parts_dir / PEOPLE_PART).unlink(missing_ok=True)
 
     # ---- layout ---------------------------------------------------------------------------------
     def _plane(self, cam: str) -> tuple[str, str, float]:
@@ -348,6 +355,7 @@ class RrdWriter:
             header = self.parts_dir / "header.rrd"
             base = None
             pending = ([header] if header.exists() else []) + sorted(self.parts_dir.glob("chunk-*.rrd"))
+            pending += [p for p in (self.parts_dir / PEOPLE_PART,) if p.exists()]
             self._merged_count = 0
         else:
             base, pending = self.path, self._unmerged
@@ -417,31 +425,52 @@ class RrdWriter:
             for proot, _, pscale in self._planes(cam):
                 self._log_overlays(proot, pscale, visual.detected.get(cam), visual.fitted.get(cam))
         for body in visual.bodies:
-            base = f"world/bodies/person_{body.person_id}"
-            ref = body.frame_of_reference
-            frame = rr.CoordinateFrame(frame_name(self.cameras[ref]) if ref in self.cameras else ref)
-            joints = np.asarray(body.joints3d, dtype=np.float32)
-            body_color, joint_color = person_colors(body.person_id)
-            rec.log(f"{base}/joints", rr.Points3D(joints, radii=0.015, colors=joint_color), frame)
-            if self.edges:
-                rec.log(
-                    f"{base}/skeleton",
-                    rr.LineStrips3D([joints[[a, b]] for a, b in self.edges], radii=0.008, colors=joint_color),
-                    frame,
-                )
-            if body.vertices is not None and self.faces is not None:
-                if body.person_id not in self._faces_logged:  # topology once per part, static
-                    rec.log(
-                        f"{base}/mesh",
-                        rr.Mesh3D.from_fields(triangle_indices=self.faces, albedo_factor=body_color),
-                        static=True,
-                    )
-                    self._faces_logged.add(body.person_id)
+            self._log_body(body)
+
+    def _log_body(self, body: BodyVisual) -> None:
+        """One person's joints, skeleton and mesh at the current time (``_set_time``)."""
+        rec = self._rec
+        base = f"world/bodies/person_{body.person_id}"
+        ref = body.frame_of_reference
+        frame = rr.CoordinateFrame(frame_name(self.cameras[ref]) if ref in self.cameras else ref)
+        joints = np.asarray(body.joints3d, dtype=np.float32)
+        body_color, joint_color = person_colors(body.person_id)
+        rec.log(f"{base}/joints", rr.Points3D(joints, radii=0.015, colors=joint_color), frame)
+        if self.edges:
+            rec.log(
+                f"{base}/skeleton",
+                rr.LineStrips3D([joints[[a, b]] for a, b in self.edges], radii=0.008, colors=joint_color),
+                frame,
+            )
+        if body.vertices is not None and self.faces is not None:
+            if body.person_id not in self._faces_logged:  # topology once per part, static
                 rec.log(
                     f"{base}/mesh",
-                    rr.Mesh3D.from_fields(vertex_positions=np.asarray(body.vertices, np.float32)),
-                    frame,
+                    rr.Mesh3D.from_fields(triangle_indices=self.faces, albedo_factor=body_color),
+                    static=True,
                 )
+                self._faces_logged.add(body.person_id)
+            rec.log(
+                f"{base}/mesh",
+                rr.Mesh3D.from_fields(vertex_positions=np.asarray(body.vertices, np.float32)),
+                frame,
+            )
+
+    def write_people(self, people: Iterable[StitchedPerson]) -> None:
+        """The part of the bodies and loss curves whose person ids were stitched after their chunks
+        were written (``PEOPLE_PART``, merged by ``finish``): each ``(frame_index, timestamp_ns,
+        BodyVisual, losses)``, ``losses`` as ``log_losses`` takes them."""
+        part = self.parts_dir / PEOPLE_PART
+        self._rec = self._open(part)
+        self._faces_logged = set()
+        for frame_index, timestamp_ns, body, losses in people:
+            self._set_time(frame_index, timestamp_ns)
+            self._log_body(body)
+            if losses:
+                self.log_losses(frame_index, timestamp_ns, body.person_id, losses)
+        self._close(self._rec, part)
+        self._rec = None
+        self._unmerged.append(part)
 
     def _log_image(self, root: str, image: np.ndarray) -> None:
         if self.images == "thumb":
