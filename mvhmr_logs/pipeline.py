@@ -742,9 +742,8 @@ def _run_chunk(
     stats.framesets_used = len({r.frame_index for r in rows})
     stats.timings_s["total"] += time.perf_counter() - t_chunk
     info = stats.to_json()
-    people = run.stages.people_state()
-    if people is not None:  # where a resume picks the people up again, and what stitching needs
-        info[PEOPLE_KEY] = people
+    if run.options.max_people > 1:  # where a resume picks the people up again, and what stitching needs
+        info[PEOPLE_KEY] = run.stages.people_state()
         info[SEGMENT_KEY] = dict(run.stages.segment)
         info[ENDS_KEY] = person_ends(rows)
     record = ChunkRecord(index, chunk[0].frame_index, chunk[-1].frame_index, info)

@@ -127,3 +127,16 @@ def test_render_is_shaded_coloured_and_has_a_floor(renderer, anny_body):
     assert person.std(axis=0).mean() > 15  # several colours and shading, not a flat blob
     assert np.abs(img[5, 5].astype(int) - np.array([204, 209, 217])).max() <= 3  # plain background at the top
     assert np.abs(img[-5, 5].astype(int) - img[5, 5].astype(int)).max() > 30  # the floor at the bottom
+
+
+def test_renderers_of_two_sizes_in_turn_draw_what_each_draws_alone(renderer):
+    """Each render makes its own GL context current: drawn in turn with a narrower renderer (the
+    demo's 544- and 540-wide cameras), the wider one's images were squeezed into the narrower's
+    viewport, their last columns left undefined."""
+    floor = floor_mesh(size_m=10.0, tiles=20)
+    wide, narrow = _camera(), _camera(width=300)
+    alone = renderer.render(wide, [floor])
+    with Renderer(300, 240) as other:
+        other.render(narrow, [floor])
+        after_other = renderer.render(wide, [floor])
+    np.testing.assert_array_equal(after_other, alone)

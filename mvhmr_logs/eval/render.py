@@ -216,16 +216,21 @@ class Renderer:
 
     def render(self, camera: CameraModel, meshes: list[Mesh]) -> np.ndarray:
         """HxWx3 uint8 RGB image of ``meshes`` (world coordinates) seen by ``camera``."""
-        target = self.msaa_fbo or self.fbo
-        self._draw(self.program, target, meshes, camera, self.background)
-        if target is not self.fbo:
-            self.ctx.copy_framebuffer(self.fbo, target)
-        return self._read(self.fbo)
+        # this renderer's context made current: GL calls go to the current one, and with two
+        # renderers of different sizes (the demo's 544- and 540-wide cameras) the wider one's
+        # images were drawn into a 540-pixel viewport, their last columns left undefined
+        with self.ctx:
+            target = self.msaa_fbo or self.fbo
+            self._draw(self.program, target, meshes, camera, self.background)
+            if target is not self.fbo:
+                self.ctx.copy_framebuffer(self.fbo, target)
+            return self._read(self.fbo)
 
     def silhouette(self, camera: CameraModel, mesh: Mesh) -> np.ndarray:
         """HxW bool mask of the pixels whose centre the mesh covers."""
-        self._draw(self.mask_program, self.fbo, [mesh], camera, (0.0, 0.0, 0.0))
-        return self._read(self.fbo)[..., 0] > 127
+        with self.ctx:
+            self._draw(self.mask_program, self.fbo, [mesh], camera, (0.0, 0.0, 0.0))
+            return self._read(self.fbo)[..., 0] > 127
 
     def release(self) -> None:
         """Free the GL context (the instance is unusable afterwards)."""
