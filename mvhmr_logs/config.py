@@ -180,12 +180,14 @@ parameters (its own state), not a learned token, so the paper's CameraHMR column
   The synthetic benchmark calls run_tta directly and is unaffected.
 - virtual_con_triangulated = 1 (the paper's tie of the virtual view to the per-view bodies; 0 is
   ours, `[tta] virtual_con_triangulated = 0`, measured 2026-12-20): cutting the tie where two calibrated
-  cameras see the subject gives `mvhmr-logs demo` seeds 0 / 1 / 2 MPJPE 26.9 / 20.3 / 30.1 -> 21.1 / 19.5 /
-  23.8 mm (PA-MPJPE 19.0 / 15.9 / 21.2 -> 17.5 / 15.0 / 19.8; a factor 0.1: 25.0 / 20.4 / 27.0, 0.3: 26.9 /
-  20.2 / 29.4) and the shared recording's held-out gap to DLT over the body joints +0.12 -> +0.02 px (all
+  cameras see the subject gives `mvhmr-logs demo` seeds 0 / 1 / 2 MPJPE 27.4 / 20.3 / 29.4 -> 21.4 / 19.6 /
+  23.4 mm (PA-MPJPE 18.9 / 15.4 / 20.7 -> 17.5 / 15.2 / 19.7; on the renders before the renderer's fix of
+  2026-12-20, 26.9 / 20.3 / 30.1 -> 21.1 / 19.5 / 23.8, a factor 0.1: 25.0 / 20.4 / 27.0, 0.3: 26.9 / 20.2 /
+  29.4) and the shared recording's held-out gap to DLT over the body joints +0.12 -> +0.02 px (all
   joints +0.22 -> +0.21), but the synthetic benchmark (4 scenes, 2-8 views, simulated estimator noise)
   MPJPE 25.4 -> 30.6 mm (MPVPE 37.6 -> 50.4) and the crossing two-person demo (each hides the other in
-  some views) PA-MPJPE 54.6 / 56.3 -> 65.2 / 68.2 mm. On 8 synthetic scenes (seed 0; 2, 3, 5, 5, 6, 6, 7,
+  some views) PA-MPJPE 56.1 / 63.3 -> 59.5 / 67.0 mm (54.6 / 56.3 -> 65.2 / 68.2 on the old renders;
+  the side-by-side two-person demo 20.6 / 12.8 -> 20.6 / 14.8). On 8 synthetic scenes (seed 0; 2, 3, 5, 5, 6, 6, 7,
   8 views) it costs MPJPE in six, the 6- and 7-view ones too (mean 17.7 -> 20.9 mm, MPVPE 25.3 -> 37.2), so
   no view count alone says where it is safe. The per-view bodies hold the fused one where the views are
   few or wrong, so the default keeps the tie.

@@ -21,12 +21,13 @@ from typing import Any
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
+from mvhmr_logs.detect.selection import SelectionConfig
 from mvhmr_logs.types import BodyTrackRow
 
 SEGMENT_KEY = "people_segment"  # a chunk record's tracking segment: {"start": frame, "first": bool}
 ENDS_KEY = "people_ends"  # a chunk record's first and last row per person (person_ends)
 COCO = 17
-MAX_GAP_FRAMES = 30  # as SelectionConfig.max_lost_frames: a person unseen longer is someone new
+MAX_GAP_FRAMES = SelectionConfig().max_lost_frames  # as the tracker: a person unseen longer is someone new
 GATE_M = 0.3  # mean COCO-joint distance (m) within which two rows may be one person ...
 SPEED_M_S = 2.0  # ... widened by this walking speed times the seconds between them
 
