@@ -4,6 +4,7 @@ the people, each body where its person is, and the ids kept over a resume."""
 from __future__ import annotations
 
 import dataclasses
+import shutil
 
 import numpy as np
 import pyarrow.parquet as pq
@@ -14,6 +15,7 @@ from mvhmr_logs.detect.rig import Rig, poses_in_frame_of
 from mvhmr_logs.errors import ConfigError
 from mvhmr_logs.export.chunked import read_record
 from mvhmr_logs.export.rrd import rows_per_entity
+from mvhmr_logs.export.stitching import SEGMENT_KEY
 from mvhmr_logs.pipeline import PEOPLE_KEY, RIG_FILE, SimulatedCrash, process
 
 pytestmark = pytest.mark.slow  # whole runs of the pipeline
@@ -109,29 +111,59 @@ def test_several_people_need_camera_poses(scene, tmp_path) -> None:
         process(scene_options(path, tmp_path, max_people=2, mode="calibration-free"))
 
 
-def test_two_workers_give_the_people_and_ids_of_one_process(scene, run, tmp_path) -> None:
+def _one_chunk_per_frame_set(path, out, **overrides):
+    return scene_options(path, out, max_people=2, tta=NO_LANDMARKS, batch_frames=1, **overrides)
+
+
+@pytest.fixture(scope="module")
+def shared_run(scene, tmp_path_factory):
+    """Two workers, one chunk per frame set: shares 0-2 and 3-4, the second tracked afresh at frame 3."""
+    path, _ = scene
+    out = tmp_path_factory.mktemp("people_workers")
+    return process(_one_chunk_per_frame_set(path, out, workers=2, worker_threads=1, keep_parts=True))
+
+
+def _assert_same_people(a_dir, b_dir) -> None:
+    a, b = (pq.read_table(d / "tracks.parquet").to_pylist() for d in (a_dir, b_dir))
+    assert [(r["frame_index"], r["person_id"]) for r in b] == [(r["frame_index"], r["person_id"]) for r in a]
+    for x, y in zip(a, b, strict=True):
+        np.testing.assert_allclose(np.asarray(x["joints3d"]), np.asarray(y["joints3d"]), atol=1e-4)
+
+
+def test_two_workers_give_the_people_and_ids_of_one_process(run, shared_run) -> None:
     """The second worker tracks its share afresh under ids of its own; the owner stitches them on
     (export/stitching.py), in tracks, traces and run.rrd alike."""
-    path, _ = scene
-    # one chunk per frame set: shares 0-2 and 3-4, the second tracked from scratch at frame 3
-    options = scene_options(path, tmp_path, max_people=2, tta=NO_LANDMARKS, batch_frames=1)
-    result = process(dataclasses.replace(options, workers=2, worker_threads=1))
-    assert result.run["workers"] == 2
-    full = pq.read_table(run.out_dir / "tracks.parquet").to_pylist()
-    shared = pq.read_table(tmp_path / "tracks.parquet").to_pylist()
-    assert [(r["frame_index"], r["person_id"]) for r in shared] == [
-        (r["frame_index"], r["person_id"]) for r in full
-    ]
-    for a, b in zip(full, shared, strict=True):
-        np.testing.assert_allclose(np.asarray(a["joints3d"]), np.asarray(b["joints3d"]), atol=1e-4)
-    traces = [pq.read_table(d / "traces.parquet").to_pandas() for d in (run.out_dir, tmp_path)]
+    assert shared_run.run["workers"] == 2
+    one, two = run.out_dir, shared_run.out_dir
+    later = read_record(two / "tracks.parts" / "chunk-000000003.parquet").info
+    assert later[SEGMENT_KEY] == {"start": 3, "first": False}  # the part keeps the segment's own ids
+    _assert_same_people(one, two)
+    traces = [pq.read_table(d / "traces.parquet").to_pandas() for d in (one, two)]
     final = [t.groupby(["frame_index", "person_id"])["total"].last() for t in traces]
     assert final[0].index.equals(final[1].index)
     np.testing.assert_allclose(final[0].to_numpy(), final[1].to_numpy(), rtol=1e-3)
     # every person's bodies and loss curves in run.rrd as one process logs them
-    counts = [rows_per_entity(d / "run.rrd") for d in (run.out_dir, tmp_path)]
-    people = [{e: n for e, n in c.items() if "person_" in e} for c in counts]
+    people = [_person_entities(d) for d in (one, two)]
     assert people[0] == people[1] and len(people[0]) > 6
+
+
+def _person_entities(out) -> dict[str, int]:
+    return {e: n for e, n in rows_per_entity(out / "run.rrd").items() if "person_" in e}
+
+
+def test_a_resume_goes_on_with_a_later_segments_people(scene, run, shared_run, tmp_path) -> None:
+    """As an interrupted distributed run leaves it: only frame set 3 (the second share's first chunk)
+    finished. One process resumes: frame 4 goes on with that chunk's people and segment, 0-2 are
+    the run's first segment, and the stitched tables are one process's."""
+    path, _ = scene
+    for name in ("tracks.parts", "traces.parts"):
+        (tmp_path / name).mkdir()
+        shutil.copy(shared_run.out_dir / name / "chunk-000000003.parquet", tmp_path / name)
+    result = process(_one_chunk_per_frame_set(path, tmp_path, keep_parts=True))
+    assert result.resumed_after_frame == 3
+    assert read_record(tmp_path / "tracks.parts" / "chunk-000000004.parquet").info[SEGMENT_KEY]["start"] == 3
+    _assert_same_people(run.out_dir, tmp_path)
+    assert _person_entities(tmp_path) == _person_entities(run.out_dir)
 
 
 def test_self_calibrated_rig_from_two_people(scene, tmp_path) -> None:
