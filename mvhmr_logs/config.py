@@ -187,9 +187,9 @@ parameters (its own state), not a learned token, so the paper's CameraHMR column
   joints +0.22 -> +0.21), but the synthetic benchmark (4 scenes, 2-8 views, simulated estimator noise)
   MPJPE 25.4 -> 30.6 mm (MPVPE 37.6 -> 50.4) and the crossing two-person demo (each hides the other in
   some views) PA-MPJPE 56.1 / 63.3 -> 59.5 / 67.0 mm (54.6 / 56.3 -> 65.2 / 68.2 on the old renders;
-  the side-by-side two-person demo 20.6 / 12.8 -> 20.6 / 14.8). On 8 synthetic scenes (seed 0; 2, 3, 5, 5, 6, 6, 7,
-  8 views) it costs MPJPE in six, the 6- and 7-view ones too (mean 17.7 -> 20.9 mm, MPVPE 25.3 -> 37.2), so
-  no view count alone says where it is safe. The per-view bodies hold the fused one where the views are
-  few or wrong, so the default keeps the tie.
+  the side-by-side two-person demo 20.6 / 12.8 -> 20.6 / 14.8). On 8 synthetic scenes (seed 0; 2, 3, 5, 5,
+  6, 6, 7, 8 views) it costs MPJPE in six, the 6- and 7-view ones too (mean 17.7 -> 20.9 mm, MPVPE 25.3 ->
+  37.2), so no view count alone says where it is safe. The per-view bodies hold the fused one where the views
+  are few or wrong, so the default keeps the tie.
 Everything else (warm-up 20, clipping 0.1, 200 steps, virtual-view weights, η_virtual) is the paper's.
 """

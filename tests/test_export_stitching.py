@@ -67,8 +67,9 @@ def test_consolidation_renumbers_tracks_and_traces_but_not_the_parts(tmp_path) -
     for k, (start, first, people) in enumerate([(0, True, {0: a, 1: b}), (4, False, {0: b, 1: a})]):
         rows = _rows(range(start, start + 4), people)
         # each curve holds its person's y, to tell whose it is after renumbering
-        traces = [TraceRows(r.frame_index, r.person_id, {"total": np.full(3, r.joints3d[0, 1])})
-                  for r in rows]
+        traces = [
+            TraceRows(r.frame_index, r.person_id, {"total": np.full(3, r.joints3d[0, 1])}) for r in rows
+        ]
         record = ChunkRecord(k, start, start + 3, _info(start, first, rows))
         writer.write_chunk(record, rows, traces)
     writer.consolidate()
