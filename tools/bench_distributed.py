@@ -1,6 +1,7 @@
 """Benchmark ``process --workers N`` against one process on a real recording, same machine, same run.
 
     python tools/bench_distributed.py RECORDING [--workers 2] [--executor processes] [--end S] [--repeats 1]
+        [--max-people N] [--batch-frames N]
 
 Runs ``process`` on RECORDING (all flags at their defaults but the ones below) into fresh folders,
 alternating one process (torch on all cores) and N workers (``--worker-threads`` cores / N each),
@@ -11,7 +12,9 @@ largest, per joint, over the rows that moved at all). A chunk's fit does not dep
 process ran it, but every worker starts BlazePose's tracking afresh at its first frame set (as a
 resumed run does), and the tracked crops then take another path: the keypoints of later shares
 differ by a few pixels, which the fit carries into the joints. With ``--detector log`` the two runs
-agree to float rounding. The last line printed is one JSON object with the figures.
+agree to float rounding. With ``--max-people N`` > 1 the rows are paired by frame set and person id,
+and ``person_ids_equal`` says whether the workers' stitched ids (export/stitching.py) are one process's.
+The last line printed is one JSON object with the figures.
 """
 
 from __future__ import annotations
@@ -42,14 +45,17 @@ def _run(recording: Path, out: Path, **kw) -> tuple[float, dict]:
     return time.perf_counter() - t, result.run
 
 
-def _joints(out: Path) -> tuple[np.ndarray, np.ndarray]:
-    """``joints3d`` ``[rows, joints, 3]`` metres and ``reprojection_error_px`` ``[rows]``, in frame order."""
+def _joints(out: Path) -> tuple[np.ndarray, np.ndarray, list[tuple[int, int]]]:
+    """``joints3d`` ``[rows, joints, 3]`` metres, ``reprojection_error_px`` ``[rows]`` and the rows'
+    (frame index, person id), in frame then person order."""
     table = pq.read_table(
-        out / "tracks.parquet", columns=["frame_index", "joints3d", "reprojection_error_px"]
+        out / "tracks.parquet", columns=["frame_index", "person_id", "joints3d", "reprojection_error_px"]
     )
-    order = np.argsort(table.column("frame_index").to_numpy())
+    frames, people = table.column("frame_index").to_numpy(), table.column("person_id").to_numpy()
+    order = np.lexsort((people, frames))
     joints = np.asarray(table.column("joints3d").to_pylist(), dtype=np.float64)[order]
-    return joints, table.column("reprojection_error_px").to_numpy()[order]
+    keys = [(int(frames[i]), int(people[i])) for i in order]
+    return joints, table.column("reprojection_error_px").to_numpy()[order], keys
 
 
 def main() -> None:
@@ -61,9 +67,13 @@ def main() -> None:
     parser.add_argument("--executor", default="processes")
     parser.add_argument("--end", type=float, default=None, help="seconds from the start (default: all)")
     parser.add_argument("--repeats", type=int, default=1)
+    parser.add_argument("--max-people", type=int, default=1)
+    parser.add_argument("--batch-frames", type=int, default=None, help="frame sets per chunk")
     args = parser.parse_args()
     cores = os.cpu_count() or 1
-    common = {"end_s": args.end}
+    common = {"end_s": args.end, "max_people": args.max_people}
+    if args.batch_frames is not None:
+        common["batch_frames"] = args.batch_frames
     one, many, calib = [], [], []
     with tempfile.TemporaryDirectory() as tmp:
         for r in range(args.repeats):
@@ -85,7 +95,7 @@ def main() -> None:
                 f"{calib[-1]:.1f} s",
                 flush=True,
             )
-        (a, err_a), (b, err_b) = _joints(Path(tmp) / "one"), _joints(Path(tmp) / "many")
+        (a, err_a, keys_a), (b, err_b, keys_b) = _joints(Path(tmp) / "one"), _joints(Path(tmp) / "many")
         apart_mm = np.linalg.norm(a - b, axis=-1) * 1000 if a.shape == b.shape else np.full((1, 1), np.nan)
     moved = apart_mm.max(axis=1) > 1e-3  # rows the workers' runs did not reproduce to float rounding
     figures = {
@@ -102,6 +112,8 @@ def main() -> None:
         "reprojection_px_one_process": round(float(np.nanmean(err_a)), 3),
         "reprojection_px_workers": round(float(np.nanmean(err_b)), 3),
         "rows_equal": a.shape == b.shape,
+        "max_people": args.max_people,
+        "person_ids_equal": keys_a == keys_b,
     }
     print(
         f"one process / {args.workers} workers: {figures['ratio']:.2f}x; {figures['rows_moved']} rows moved, "
