@@ -25,7 +25,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import pyarrow.parquet as pq
 import torch
 
 from mvhmr_logs.backbones.base import Backbone
@@ -34,7 +33,7 @@ from mvhmr_logs.body.keypoints import get_layout
 from mvhmr_logs.config import TTAConfig, tta_defaults
 from mvhmr_logs.detect.base import Detector
 from mvhmr_logs.errors import ConfigError, InputError
-from mvhmr_logs.export.chunked import ChunkRecord, chunk_predecessors, plan_chunks
+from mvhmr_logs.export.chunked import ChunkRecord, FrameRangeReader, chunk_predecessors, plan_chunks
 from mvhmr_logs.export.options import ProcessOptions
 from mvhmr_logs.export.parquet import TraceRows, TracksWriter, finite_rows, tracks_metadata
 from mvhmr_logs.export.rrd import APPLICATION_ID, BodyVisual, FrameVisual, RrdWriter, frame_name, thumbnail
@@ -933,13 +932,12 @@ def _log_stitched_people(run: _Run, records: Sequence[ChunkRecord]) -> None:
     per_step = ("frame_index", "person_id", "step")
 
     def people() -> Iterator[Any]:
+        tracks, all_traces = (FrameRangeReader(run.out / f"{n}.parquet") for n in ("tracks", "traces"))
         for first, last in later:
-            within = [("frame_index", ">=", first), ("frame_index", "<=", last)]
-            rows = pq.read_table(run.out / "tracks.parquet", filters=within).to_pylist()
-            rows = [r for r in rows if run.options.in_rrd(r["frame_index"])]
+            rows = [r for r in tracks.read(first, last).to_pylist() if run.options.in_rrd(r["frame_index"])]
             if not rows:
                 continue
-            traces = pq.read_table(run.out / "traces.parquet", filters=within).to_pandas()
+            traces = all_traces.read(first, last).to_pandas()
             curves = dict(iter(traces.sort_values("step").groupby(["frame_index", "person_id"])))
             for row, vertices in zip(rows, _posed_vertices(body, rows), strict=True):
                 curve = curves.get((row["frame_index"], row["person_id"]))

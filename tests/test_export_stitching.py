@@ -5,10 +5,11 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
+import pyarrow as pa
 import pyarrow.parquet as pq
 from test_export_parquet import JOINTS, _meta, _row
 
-from mvhmr_logs.export.chunked import ChunkRecord, chunk_predecessors
+from mvhmr_logs.export.chunked import ChunkRecord, FrameRangeReader, chunk_predecessors
 from mvhmr_logs.export.parquet import TraceRows, TracksWriter
 from mvhmr_logs.export.stitching import ENDS_KEY, SEGMENT_KEY, person_ends, stitch_person_ids
 
@@ -92,3 +93,17 @@ def test_predecessors_of_a_plan_around_finished_chunks() -> None:
     before = chunk_predecessors(frames, plan, finished)
     # (0, 2) begins the run; (8, 10) and (14, 16) come after finished chunks; (18, 18) after (14, 16)
     assert before == {0: None, 8: finished[0], 14: finished[1]}
+
+
+def test_a_frame_range_is_read_from_the_row_groups_that_reach_it(tmp_path) -> None:
+    path = tmp_path / "rows.parquet"
+    schema = pa.schema([("frame_index", pa.int64()), ("person_id", pa.int32())])
+    with pq.ParquetWriter(path, schema) as writer:
+        for first in range(0, 40, 10):  # one row group per chunk of 10 frame sets, two people each
+            frames = np.repeat(np.arange(first, first + 10), 2)
+            writer.write_table(
+                pa.table({"frame_index": frames, "person_id": np.tile([0, 1], 10)}, schema=schema)
+            )
+    reader = FrameRangeReader(path)
+    assert reader.read(8, 21).column("frame_index").to_pylist() == list(np.repeat(np.arange(8, 22), 2))
+    assert reader.read(50, 60).num_rows == 0

@@ -217,6 +217,30 @@ class ChunkedParquetFile:
             shutil.rmtree(self.parts_dir, ignore_errors=True)
 
 
+class FrameRangeReader:
+    """Reads the rows of frame index ``first``..``last`` from a consolidated file (rows in frame order),
+    opening it once and reading only the row groups whose ``frame_index`` statistics reach the range
+    (a filtered ``read_table`` per range would parse the footer of every row group each time)."""
+
+    def __init__(self, path: Path) -> None:
+        self.file = pq.ParquetFile(path)
+        column = self.file.schema_arrow.get_field_index("frame_index")
+        bounds = []
+        for i in range(self.file.metadata.num_row_groups):
+            stats = self.file.metadata.row_group(i).column(column).statistics
+            has = stats is not None and stats.has_min_max
+            bounds.append((stats.min, stats.max) if has else (-(2**62), 2**62))
+        self._lo = np.array([b[0] for b in bounds], dtype=np.int64).reshape(-1)
+        self._hi = np.array([b[1] for b in bounds], dtype=np.int64).reshape(-1)
+
+    def read(self, first: int, last: int) -> pa.Table:
+        """The rows with ``first`` <= ``frame_index`` <= ``last``."""
+        groups = np.flatnonzero((self._hi >= first) & (self._lo <= last)).tolist()
+        table = self.file.read_row_groups(groups) if groups else self.file.schema_arrow.empty_table()
+        frames = table.column("frame_index").to_numpy()
+        return table.filter(pa.array((frames >= first) & (frames <= last)))
+
+
 def _renumbered(table: pa.Table, ids: Mapping[int, int]) -> pa.Table:
     """``table`` with its ``person_id`` column mapped through ``ids`` (ids not in it are kept), its
     rows in the order of a part's (frame, then person, then the columns after them)."""
