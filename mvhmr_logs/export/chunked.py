@@ -225,13 +225,12 @@ class FrameRangeReader:
     def __init__(self, path: Path) -> None:
         self.file = pq.ParquetFile(path)
         column = self.file.schema_arrow.get_field_index("frame_index")
-        bounds = []
-        for i in range(self.file.metadata.num_row_groups):
-            stats = self.file.metadata.row_group(i).column(column).statistics
-            has = stats is not None and stats.has_min_max
-            bounds.append((stats.min, stats.max) if has else (-(2**62), 2**62))
-        self._lo = np.array([b[0] for b in bounds], dtype=np.int64).reshape(-1)
-        self._hi = np.array([b[1] for b in bounds], dtype=np.int64).reshape(-1)
+        bounds = np.array(  # (row groups, 2): min and max frame index; no statistics: reaches everything
+            [_frame_bounds(self.file.metadata.row_group(i).column(column).statistics)
+             for i in range(self.file.metadata.num_row_groups)],
+            dtype=np.int64,
+        ).reshape(-1, 2)
+        self._lo, self._hi = bounds[:, 0], bounds[:, 1]
 
     def read(self, first: int, last: int) -> pa.Table:
         """The rows with ``first`` <= ``frame_index`` <= ``last``."""
@@ -239,6 +238,10 @@ class FrameRangeReader:
         table = self.file.read_row_groups(groups) if groups else self.file.schema_arrow.empty_table()
         frames = table.column("frame_index").to_numpy()
         return table.filter(pa.array((frames >= first) & (frames <= last)))
+
+
+def _frame_bounds(stats: Any) -> tuple[int, int]:
+    return (stats.min, stats.max) if stats is not None and stats.has_min_max else (-(2**62), 2**62)
 
 
 def _renumbered(table: pa.Table, ids: Mapping[int, int]) -> pa.Table:

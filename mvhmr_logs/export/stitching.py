@@ -77,13 +77,13 @@ def stitch_person_ids(
             continue
         start = int(segment["start"])
         is_first[start] = is_first.get(start, False) or bool(segment["first"])
-        for pid, ends in info.get(ENDS_KEY, {}).items():
-            f, lst = _end(ends["first"]), _end(ends["last"])
-            seg_first, seg_last = first.setdefault(start, {}), last.setdefault(start, {})
-            if int(pid) not in seg_first or f[0] < seg_first[int(pid)][0]:
-                seg_first[int(pid)] = f
-            if int(pid) not in seg_last or lst[0] > seg_last[int(pid)][0]:
-                seg_last[int(pid)] = lst
+        seg_first, seg_last = first.setdefault(start, {}), last.setdefault(start, {})
+        for key, ends in info.get(ENDS_KEY, {}).items():
+            pid, earliest, latest = int(key), _end(ends["first"]), _end(ends["last"])
+            if pid not in seg_first or earliest[0] < seg_first[pid][0]:
+                seg_first[pid] = earliest
+            if pid not in seg_last or latest[0] > seg_last[pid][0]:
+                seg_last[pid] = latest
     mapping: dict[int, dict[int, int]] = {}
     seen: dict[int, End] = {}  # run id → their last row so far
     for start in sorted(is_first):
