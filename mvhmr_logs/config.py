@@ -72,6 +72,9 @@ class TTAConfig:
     # 1 = the paper's tie to the per-view bodies; 0 = the fused body follows the cameras' 2D alone,
     # from the 1-δ filtered start (frames seen by one calibrated camera keep the tie: depth needs it).
     virtual_con_triangulated: float = 1.0
+    # Ours (calibrated runs): drop a view's keypoint that disagrees with the other calibrated views'
+    # triangulation by more than this many subject box sides (Pose2Sim's camera exclusion; 0 = off).
+    view_outlier: float = 0.0
 
     def with_overrides(self, **changes: object) -> TTAConfig:
         unknown = set(changes) - {f.name for f in dataclasses.fields(self)}
@@ -191,5 +194,25 @@ parameters (its own state), not a learned token, so the paper's CameraHMR column
   6, 6, 7, 8 views) it costs MPJPE in six, the 6- and 7-view ones too (mean 17.7 -> 20.9 mm, MPVPE 25.3 ->
   37.2), so no view count alone says where it is safe. The per-view bodies hold the fused one where the views
   are few or wrong, so the default keeps the tie.
+  On the shared recording the tie shows in the knee: over frame sets 36-66 the default's right knee is
+  bent 14-19 deg where the 4-camera DLT of BlazePose's keypoints and Pose2Sim's own OpenPose triangulation
+  both say 25-41 deg (RMS difference of knee flexion to the DLT over all frame sets 11.3 deg; 5.2 with the
+  tie cut; left knee 4.8 and 2.5; tools/compare_pose2sim.py gives the flexions). Held out of the run, the
+  per-view body of cam02 is what holds the knee straight (without cam02: 7.6 deg), which a per-joint tie
+  only to the views whose own keypoints that joint moves did not change (BlazePose is confident about the
+  occluded leg too: 11.1 deg); a tie cut on the pose term alone reaches 9.5 deg.
+- view_outlier = 0 (off; ours, `[tta] view_outlier = 0.2` turns it on, measured 2026-12-20): before the fit,
+  a calibrated view's keypoint is dropped where it disagrees with the other calibrated views' triangulation
+  by more than that many subject box sides, one view at a time while more than two see the point, the view
+  left out being the one whose removal leaves the others agreeing best (Pose2Sim's camera exclusion; the
+  view of largest residual is often a good one pulled off by the bad). Where the views agree it changes
+  nothing (`mvhmr-logs demo` seeds 0 / 1 / 2: the same figures, to the bit). 0.2: the side-by-side
+  two-person demo MPJPE / PA-MPJPE 27.6 / 20.6 and 16.2 / 12.8 -> 25.6 / 19.5 and 16.2 / 12.4 mm, the
+  crossing demo 67.0 / 56.1 and 63.5 / 63.3 -> 65.3 / 54.5 and 62.7 / 62.7; synthetic (8 scenes, seeds 0
+  / 1) 17.7 / 13.5 -> 17.6 / 13.7 mm; the shared recording's held-out gap to DLT +0.21 -> +0.18 px (body
+  joints +0.08 -> +0.06; cam02 and cam04 unchanged), its reprojection errors within 0.3 px. 0.1 drops more:
+  the same crossing gain (64.7 / 54.5, 60.1 / 60.7) but the side-by-side second person 19.6 / 17.8 and
+  synthetic seed 1 14.7 mm. It stays off by default until every figure measured with the default is
+  measured again with it.
 Everything else (warm-up 20, clipping 0.1, 200 steps, virtual-view weights, η_virtual) is the paper's.
 """

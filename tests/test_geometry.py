@@ -175,6 +175,32 @@ def test_triangulation_weights_ignore_outlier_view(gen: torch.Generator) -> None
     assert not triangulation.triangulate(P, x, w2).valid.any()
 
 
+def test_inconsistent_views_are_dropped_point_by_point_and_consistent_ones_kept(gen: torch.Generator) -> None:
+    P, _ = _rig(gen)
+    X = torch.randn(5, 3, generator=gen, dtype=torch.float64) * 0.4
+    Xh = torch.cat([X, torch.ones_like(X[..., :1])], -1)
+    proj = Xh.unsqueeze(-3) @ P.transpose(-1, -2)
+    noise = 0.5 * torch.randn(4, 5, 2, generator=gen, dtype=torch.float64)
+    x = proj[..., :2] / proj[..., 2:] + noise
+    w = torch.ones(4, 5, dtype=torch.float64)
+    limit = torch.tensor(10.0, dtype=torch.float64)
+    # Consistent views within the limit: every weight stays.
+    assert torch.equal(triangulation.reject_inconsistent_views(P, x, w, limit), w)
+    # View 1 sees point 2 (another person's wrist, say) 80 px off, view 3 point 4 too.
+    bad = x.clone()
+    bad[1, 2] += 80.0
+    bad[3, 4] -= 60.0
+    kept = triangulation.reject_inconsistent_views(P, bad, w, limit)
+    expected = w.clone()
+    expected[1, 2] = expected[3, 4] = 0.0
+    assert torch.equal(kept, expected)
+    assert (triangulation.triangulate_dlt(P, bad, kept) - X).abs().max() < 5e-3
+    # With two views left nothing can tell which one is wrong: both stay.
+    two = torch.zeros_like(w)
+    two[:2] = 1.0
+    assert torch.equal(triangulation.reject_inconsistent_views(P, bad, two, limit), two)
+
+
 def test_triangulation_is_the_same_whatever_the_world_frame(gen: torch.Generator) -> None:
     """Noisy pixels: moving and turning the world (cameras with it) moves the points with it and nothing
     else, and the points are the weighted least-squares fit of their distances to the views' planes."""

@@ -10,6 +10,7 @@ import torch
 from tta_synth import gt_joints_in_output_frame, make_scene, mpjpe_mm, pa_mpjpe_mm
 
 from mvhmr_logs.backbones.params import ExplicitParamsBackbone
+from mvhmr_logs.body.keypoints import get_layout
 from mvhmr_logs.config import tta_defaults
 from mvhmr_logs.errors import ConfigError, InputError
 from mvhmr_logs.tta import TERM_NAMES, build_batch, run_tta
@@ -299,3 +300,46 @@ def test_virtual_2d_fits_the_fused_body_to_every_calibrated_camera(anny_body, sc
         mode="calibration-free",
     )
     assert (free.traces[..., col] == 0).all()
+
+
+def _with_points(
+    frame, points: list[int], camera: str | None = None, shift_px: float = 0.0, conf: float = 0.97
+):
+    """The frame with the detections of ``points`` given confidence ``conf`` in every camera (``camera``
+    only, when named) and moved ``shift_px`` to the right (a limb mislabelled, e.g. onto another person)."""
+    cameras, detections, estimates = frame
+    per_camera = dict(detections.per_camera)
+    for name in [camera] if camera else list(per_camera):
+        persons = []
+        for p in per_camera[name]:
+            kp = p.keypoints.copy()
+            kp[points, 0] += shift_px
+            kp[points, 2] = conf
+            persons.append(dataclasses.replace(p, keypoints=kp))
+        per_camera[name] = tuple(persons)
+    return cameras, Detections(detections.frame_index, per_camera), estimates
+
+
+def test_view_outlier_drops_a_view_that_disagrees_with_the_others(anny_body, scene, backbone, config):
+    """One camera sees an arm 150 px away from where the other three put it: with ``view_outlier`` the
+    fit is the fit without that camera's arm; without it, the fused body bends towards the wrong arm."""
+    assert config.view_outlier == 0.0
+    names = get_layout("coco17").names  # the scene's layout starts with coco17
+    arm = [i for i, n in enumerate(names) if n in ("right_elbow", "right_wrist")]
+    seen = [_with_points(f, arm) for f in scene.frames]
+    moved = build_batch([_with_points(f, arm, "cam1", 150.0) for f in seen], anny_body)
+    unseen = build_batch([_with_points(f, arm, "cam1", 150.0, conf=0.0) for f in seen], anny_body)
+    cfg = config.with_overrides(steps=40, warmup_steps=5)
+    checked = run_tta(backbone, anny_body, moved, cfg.with_overrides(view_outlier=0.1))
+    without = run_tta(backbone, anny_body, unseen, cfg)
+    np.testing.assert_allclose(checked.joints3d, without.joints3d, atol=1e-5)
+    plain = run_tta(backbone, anny_body, moved, cfg)
+    assert 1000 * np.abs(plain.joints3d[:, arm] - without.joints3d[:, arm]).max() > 10.0
+    with pytest.raises(ConfigError, match="view_outlier"):
+        run_tta(backbone, anny_body, moved, cfg.with_overrides(view_outlier=-1.0))
+    # Nothing to reject: the check changes nothing.
+    clean = build_batch(seen, anny_body)
+    np.testing.assert_array_equal(
+        run_tta(backbone, anny_body, clean, cfg.with_overrides(view_outlier=0.1)).joints3d,
+        run_tta(backbone, anny_body, clean, cfg).joints3d,
+    )

@@ -50,6 +50,15 @@ machine of the same kind (commit b28e444): cam01 13.46, cam02 6.46, cam03 15.64,
 joints 13.29, 6.11, 15.34, 7.08 (+0.08 px); per joint the shoulders (9.45 / 8.37, 11.38 / 10.36), the right
 ear (11.68 / 10.56) and the right knee (10.90 / 9.27) trail most, the right hip leads (10.59 / 13.15).
 
+Tried 2026-12-20 (same machine), none closing it; mean gap to DLT, all joints / body joints, against the
+default's +0.21 / +0.08 px: a cosine learning-rate decay after the warm-up (13.47, 6.77, 15.58, 8.87; +0.26 /
++0.01; `mvhmr-logs demo` MPJPE +1 to +2 mm: 200 steps are not converged, a decay stops them short);
+``[tta] view_outlier`` (Pose2Sim's camera exclusion, config.py) at 0.1 box sides 13.22, 6.67, 15.62, 8.70
+(+0.14 / +0.07), at 0.2 13.39, 6.46, 15.59, 8.90 (+0.18 / +0.06). The default's right knee is 14-19 deg
+bent over frame sets 36-66 where the DLT of all four cameras says 25-41 deg (tools/compare_pose2sim.py gives
+the flexions; the per-view bodies' tie holds it, see config.BLAZEPOSE_FIT_TTA_NOTES), which is the right
+knee's +1.6 px here.
+
 Measured again on another 2-core machine (AMD EPYC, AVX2; 2026-12-18), where float rounding, and so the
 detections and the fits, differ a little: cam01 13.25 / 13.35, cam02 6.63 / 6.99, cam03 15.64 / 15.32,
 cam04 9.10 / 7.74 (mean gap +0.30 px); body joints 12.72 / 13.16, 6.14 / 6.43, 15.67 / 14.59, 7.28 / 6.95;

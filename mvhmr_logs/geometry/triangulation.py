@@ -90,6 +90,43 @@ def triangulate(
     return Triangulation(points=X, valid=valid, residual_px=res)
 
 
+def reject_inconsistent_views(
+    P: torch.Tensor, x: torch.Tensor, w: torch.Tensor, max_residual_px: torch.Tensor, min_views: int = 2
+) -> torch.Tensor:
+    """``w`` with the views that disagree with the others zeroed, point by point.
+
+    While a point's worst reprojection residual over its weighted views exceeds that view's
+    ``max_residual_px`` and more than ``min_views`` views are left, the view whose removal leaves the
+    others agreeing best (the least worst residual of a leave-one-out triangulation) is dropped, and
+    the point triangulated again: Pose2Sim's camera exclusion, one camera at a time. (Dropping the
+    view of largest residual instead fails: one wrong view pulls the point so that a good view can
+    show the largest residual.) With ``min_views`` views left nothing can say which one is wrong, so
+    they stay. Shapes as in :func:`triangulate`; ``max_residual_px`` broadcasts to ``[..., V, K]``.
+    """
+    V = P.shape[-3]
+    P64, x64 = P.to(torch.float64), x.to(torch.float64)
+    limit = torch.as_tensor(max_residual_px, dtype=torch.float64, device=x.device).expand(w.shape)
+    keep_others = 1.0 - torch.eye(V, dtype=torch.float64, device=x.device)[..., None]  # [Vd, V, 1]
+    w = w.clone()
+    for _ in range(max(0, V - min_views)):
+        seen = w > 0
+        X = triangulate_dlt(P64, x64, w)
+        over = torch.where(seen, reprojection_residual(P64, X, x64) - limit, -torch.inf).amax(dim=-2)
+        todo = (over > 0) & (seen.sum(dim=-2) > min_views)  # [..., K]
+        if not bool(todo.any()):
+            break
+        # Leave each view out in turn: [..., Vd, V, K] weights, the others' worst residual per dropped view.
+        w_loo = w.to(torch.float64).unsqueeze(-3) * keep_others
+        X_loo = triangulate_dlt(P64.unsqueeze(-4), x64.unsqueeze(-4), w_loo)
+        res_loo = reprojection_residual(P64.unsqueeze(-4), X_loo, x64.unsqueeze(-4)) - limit.unsqueeze(-3)
+        worst = torch.where(w_loo > 0, res_loo, -torch.inf).amax(dim=-2)  # [..., Vd, K]
+        worst = torch.where(seen, worst, torch.inf)
+        drop = worst.argmin(dim=-2, keepdim=True)  # [..., 1, K]
+        hit = torch.zeros_like(seen).scatter_(-2, drop, todo.unsqueeze(-2))
+        w = torch.where(hit, torch.zeros_like(w), w)
+    return w
+
+
 def triangulate_keypoints(
     cameras: Mapping[str, CameraModel], keypoints: Mapping[str, np.ndarray], min_confidence: float
 ) -> np.ndarray:

@@ -31,6 +31,7 @@ from mvhmr_logs.body.base import BodyModel
 from mvhmr_logs.config import TTAConfig
 from mvhmr_logs.errors import ConfigError, InputError
 from mvhmr_logs.geometry.rotations import sixd_to_rotmat
+from mvhmr_logs.geometry.triangulation import reject_inconsistent_views
 from mvhmr_logs.tta.batch import TTABatch
 from mvhmr_logs.tta.init import INIT_STRATEGIES, init_virtual
 from mvhmr_logs.tta.losses import (
@@ -93,6 +94,8 @@ def _check_config(config: TTAConfig, mode: str) -> None:
             f"unknown virtual components {config.virtual_components!r}; "
             f"choose {', '.join(VIRTUAL_COMPONENTS)}"
         )
+    if config.view_outlier < 0:
+        raise ConfigError(f"TTA view_outlier must be ≥ 0 (box sides; 0 = off), got {config.view_outlier}")
     if config.steps < 0:
         raise ConfigError(f"TTA steps must be ≥ 0, got {config.steps}")
 
@@ -117,6 +120,8 @@ class _Problem:
             (g.layout, g.term, g.uv, ((g.conf > thr) & self.mask[..., None]).to(g.uv.dtype))
             for g in batch.groups
         ]
+        if calibrated and config.view_outlier > 0:
+            self.groups = self._without_inconsistent_views(self.groups, config.view_outlier)
         self.loss_layouts = [
             layout
             for layout, term, _, _ in self.groups
@@ -158,6 +163,21 @@ class _Problem:
             )
         else:
             self.vertex_ids = None
+
+    def _without_inconsistent_views(
+        self, groups: list[tuple[str, str, torch.Tensor, torch.Tensor]], max_residual: float
+    ) -> list[tuple[str, str, torch.Tensor, torch.Tensor]]:
+        """``groups`` with each point's calibrated views that disagree with the others' triangulation
+        by more than ``max_residual`` box sides dropped (``reject_inconsistent_views``)."""
+        b = self.batch
+        P = b.K_cam @ torch.cat([b.R_world_to_cam, b.t_world_to_cam[..., None]], dim=-1)
+        calibrated = self.orient_mask[..., None].to(b.kp_scale.dtype)
+        limit = (max_residual * b.kp_scale)[..., None].to(torch.float64)
+        out = []
+        for layout, term, uv, w in groups:
+            kept = reject_inconsistent_views(P, uv, w * calibrated, limit)
+            out.append((layout, term, uv, torch.where(calibrated > 0, kept.to(w.dtype), w)))
+        return out
 
     def views(self, state: dict[str, torch.Tensor], layouts: Sequence[str] | None = None) -> BodyQuantities:
         """Decode and pose every view ``[F, V, ...]``: camera-frame keypoints, body-frame vertices."""
