@@ -205,7 +205,7 @@ parameters (its own state), not a learned token, so the paper's CameraHMR column
   a calibrated view's keypoint is dropped where it disagrees with the other calibrated views' triangulation
   by more than that many subject box sides, one view at a time while more than two see the point, the view
   left out being the one whose removal leaves the others agreeing best (Pose2Sim's camera exclusion; the
-  view of largest residual is often a good one pulled off by the bad). Where the views agree it changes
+  view of largest residual can be a good one, pulled off by the bad). Where the views agree it changes
   nothing (`mvhmr-logs demo` seeds 0 / 1 / 2: the same figures, to the bit). 0.2: the side-by-side
   two-person demo MPJPE / PA-MPJPE 27.6 / 20.6 and 16.2 / 12.8 -> 25.6 / 19.5 and 16.2 / 12.4 mm, the
   crossing demo 67.0 / 56.1 and 63.5 / 63.3 -> 65.3 / 54.5 and 62.7 / 62.7; synthetic (8 scenes, seeds 0
