@@ -59,6 +59,8 @@ def our_joints(tracks: Path, person: int | None) -> tuple[np.ndarray, int]:
     if person is None:
         person = max(set(ids), key=ids.count)
     rows = [r for r in rows if r["person_id"] == person]
+    if not rows:
+        raise SystemExit(f"{tracks}: no rows of person {person}; its people are {sorted(set(ids))}")
     out = np.full((max(r["frame_index"] for r in rows) + 1, len(NAMES), 3), np.nan)
     cols = [names.index(n) for n in NAMES]
     for r in rows:
