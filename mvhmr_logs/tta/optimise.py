@@ -30,6 +30,7 @@ from mvhmr_logs.backbones.base import Backbone
 from mvhmr_logs.body.base import BodyModel
 from mvhmr_logs.config import TTAConfig
 from mvhmr_logs.errors import ConfigError, InputError
+from mvhmr_logs.geometry.projection import projection_matrix
 from mvhmr_logs.geometry.rotations import sixd_to_rotmat
 from mvhmr_logs.geometry.triangulation import reject_inconsistent_views
 from mvhmr_logs.tta.batch import TTABatch
@@ -170,7 +171,7 @@ class _Problem:
         """``groups`` with each point's calibrated views that disagree with the others' triangulation
         by more than ``max_residual`` box sides dropped (``reject_inconsistent_views``)."""
         b = self.batch
-        P = b.K_cam @ torch.cat([b.R_world_to_cam, b.t_world_to_cam[..., None]], dim=-1)
+        P = projection_matrix(b.K_cam, b.R_world_to_cam, b.t_world_to_cam)
         calibrated = self.orient_mask[..., None].to(b.kp_scale.dtype)
         limit = (max_residual * b.kp_scale)[..., None].to(torch.float64)
         out = []
