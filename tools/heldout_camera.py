@@ -57,7 +57,13 @@ default's +0.21 / +0.08 px: a cosine learning-rate decay after the warm-up (13.4
 (+0.14 / +0.07), at 0.2 13.39, 6.46, 15.59, 8.90 (+0.18 / +0.06). The default's right knee is 14-19 deg
 bent over frame sets 36-66 where the DLT of all four cameras says 25-41 deg (tools/compare_pose2sim.py gives
 the flexions; the per-view bodies' tie holds it, see config.BLAZEPOSE_FIT_TTA_NOTES), which is the right
-knee's +1.6 px here.
+knee's +1.6 px here. A tie to the per-view bodies across each view's image plane only (their depth left free;
+tried and not kept, config.BLAZEPOSE_FIT_TTA_NOTES): 13.01, 6.61, 15.49, 9.23 (+0.18 / +0.26 px; cam03's body
+joints 16.24 / 15.01). Smoothing: the default's tracks through `mvhmr-logs smooth` (zero-lag Butterworth)
+at 12 / 8 / 6 / 4 Hz give a mean gap of +0.02 / +0.05 / +0.00 / -0.07 px, cam04 still +0.43 / +0.20 / +0.20 /
++0.29; but DLT filtered the same way (6 Hz, per point over time) gains too, 13.00, 6.45, 15.51, 8.27 against
+the smoothed tracks' 13.07, 6.69, 15.34, 8.55 (+0.11 px; body joints -0.14): a filter is no answer to the
+per-frame comparison.
 
 Measured again on another 2-core machine (AMD EPYC, AVX2; 2026-12-18), where float rounding, and so the
 detections and the fits, differ a little: cam01 13.25 / 13.35, cam02 6.63 / 6.99, cam03 15.64 / 15.32,
