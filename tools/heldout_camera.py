@@ -26,6 +26,10 @@ reproduces such biases in an unseen view, a body model cannot.
 ``--config`` runs every held-out ``process`` with that settings file (as ``process --config``: ``[tta]``
 and ``[tta.weights]`` included), to score a setting against the same DLT baseline.
 
+Beside each gap (tracks minus DLT, median px over the frame sets both cover) is its 95 % interval from a
+moving-block bootstrap (mvhmr_logs/eval/intervals.py; runs of 10 frame sets, since consecutive frame
+sets are not independent): a gap whose interval holds 0 is within what these frame sets can tell apart.
+
 ``--smooth-hz`` also scores each run's tracks after ``mvhmr-logs smooth`` (zero-lag Butterworth)
 at that cut-off, as ``smoothed_tracks_median_px``.
 
@@ -63,7 +67,14 @@ joints 16.24 / 15.01). Smoothing: the default's tracks through `mvhmr-logs smoot
 at 12 / 8 / 6 / 4 Hz give a mean gap of +0.02 / +0.05 / +0.00 / -0.07 px, cam04 still +0.43 / +0.20 / +0.20 /
 +0.29; but DLT filtered the same way (6 Hz, per point over time) gains too, 13.00, 6.45, 15.51, 8.27 against
 the smoothed tracks' 13.07, 6.69, 15.34, 8.55 (+0.11 px; body joints -0.14): a filter is no answer to the
-per-frame comparison.
+per-frame comparison. The 2D terms of the fused body made quadratic up to 0.05 box sides (a pseudo-Huber
+with the same linear tails; re-tried with the residuals in metres): 13.55, 6.50, 15.21, 9.20 (+0.21 / +0.27
+px; cam03's body joints 16.46 / 15.01), synthetic seeds 0 / 1 MPJPE 17.7 / 13.5 -> 15.7 / 12.4 mm, but
+`mvhmr-logs demo` 27.4 / 20.3 / 29.4 -> 29.4 / 21.1 / 30.8 mm: the real detector's errors have heavier tails
+than the simulated ones. With the gaps' 95 % intervals (runs of 10 frame sets): the default cam01 +0.19
+[-0.45, +0.67], cam02 -0.11 [-0.50, +0.29], cam03 +0.18 [-0.43, +0.75], cam04 +0.55 [+0.04, +1.02]; with
+``view_outlier = 0.1`` -0.04 [-0.69, +1.05], +0.10 [-0.33, +0.50], +0.15 [-0.41, +0.74], +0.35 [-0.11,
++0.80]: no camera's interval excludes 0 there, though every gap but cam01's is still above it.
 
 Measured again on another 2-core machine (AMD EPYC, AVX2; 2026-12-18), where float rounding, and so the
 detections and the fits, differ a little: cam01 13.25 / 13.35, cam02 6.63 / 6.99, cam03 15.64 / 15.32,
@@ -131,6 +142,7 @@ import pyarrow.parquet as pq
 from mvhmr_logs.body.keypoints import COCO17, get_layout
 from mvhmr_logs.detect import make_detector
 from mvhmr_logs.detect.selection import SubjectSelector
+from mvhmr_logs.eval.intervals import median_gap_interval
 from mvhmr_logs.export.options import load_options
 from mvhmr_logs.export.smoothing import smooth_tracks_file
 from mvhmr_logs.export.views import point_errors, project_into
@@ -140,6 +152,7 @@ from mvhmr_logs.pipeline import process
 from mvhmr_logs.tta.landmarks import FACE_POINTS
 
 MIN_CONFIDENCE = 0.5
+GAP_BLOCK = 10  # frame sets per resampled run: 1/6 s at 60 fps, over which a fit's error barely changes
 
 
 def detections_all_views(
@@ -242,13 +255,15 @@ def main() -> None:
         names = json.loads(tracks.schema.metadata[b"joint_names"])
         joint_idx = [names.index(COCO17[i]) for i in coco_idx]
         ours, dlt, ours_body, dlt_body = [], [], [], []
+        paired: list[tuple[float, float]] = []  # (tracks, DLT) per frame set both cover: all joints
+        paired_body: list[tuple[float, float]] = []
         rows = {r["frame_index"]: r for r in tracks.to_pylist()}
         for frame, views in dets.items():
             observed = views.get(held)
             if observed is None:
                 continue
             observed = observed[det_idx]
-            _collect(
+            mine = _collect(
                 _tracks_into(held, cameras, rows, frame, joint_idx),
                 observed,
                 body_mask,
@@ -258,7 +273,10 @@ def main() -> None:
             )
             uv = dlt_into(held, cameras, views, det_idx)
             if uv is not None:
-                _collect(uv, observed, body_mask, dlt, dlt_body, per_joint_dlt)
+                theirs = _collect(uv, observed, body_mask, dlt, dlt_body, per_joint_dlt)
+                for pairs, x, y in ((paired, mine[0], theirs[0]), (paired_body, mine[1], theirs[1])):
+                    if np.isfinite(x) and np.isfinite(y):
+                        pairs.append((x, y))
         if args.smooth_hz:
             smoothed, _ = smooth_tracks_file(
                 out / "tracks.parquet", out / "tracks.smoothed.parquet", cutoff_hz=args.smooth_hz
@@ -278,12 +296,14 @@ def main() -> None:
             "track_rows": len(rows),
             "framesets": n_sets,
             "process_s": round(time.perf_counter() - t1, 1),
+            "gap_px": _gap(paired),
         }
         if args.smooth_hz:
             table[held]["smoothed_tracks_median_px"] = round(float(np.median(ours_smoothed)), 2)
         body_table[held] = {
             "tracks_median_px": round(float(np.median(ours_body)), 2) if ours_body else None,
             "dlt_median_px": round(float(np.median(dlt_body)), 2) if dlt_body else None,
+            "gap_px": _gap(paired_body),
         }
         print(held, table[held], "body joints:", body_table[held], flush=True)
     args.out.mkdir(parents=True, exist_ok=True)
@@ -297,15 +317,16 @@ def main() -> None:
     summary = {"coco17": table, "body_joints": body_table, "per_joint": joints}
     (args.out / "heldout.json").write_text(json.dumps(summary, indent=2))
     print(
-        "| held-out camera | tracks (median px) | DLT of the other 3 (median px) "
-        "| body joints: tracks / DLT | track rows / frame sets |"
+        "| held-out camera | tracks (median px) | DLT of the other 3 (median px) | gap [95 % interval] "
+        "| body joints: tracks / DLT | body gap [95 % interval] | track rows / frame sets |"
     )
-    print("|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|")
     for cam, r in table.items():
         b = body_table[cam]
         print(
-            f"| {cam} | {r['tracks_median_px']} | {r['dlt_median_px']} "
-            f"| {b['tracks_median_px']} / {b['dlt_median_px']} | {r['track_rows']} / {r['framesets']} |"
+            f"| {cam} | {r['tracks_median_px']} | {r['dlt_median_px']} | {_gap_text(r['gap_px'])} "
+            f"| {b['tracks_median_px']} / {b['dlt_median_px']} | {_gap_text(b['gap_px'])} "
+            f"| {r['track_rows']} / {r['framesets']} |"
         )
     print("| joint | tracks (median px) | DLT (median px) |")
     print("|---|---|---|")
@@ -330,18 +351,35 @@ def _collect(
     all_out: list[float],
     body_out: list[float],
     per_joint: list[np.ndarray],
-) -> None:
+) -> tuple[float, float]:
     """Append one frame set's median error over all compared joints, over the body joints, and
-    its per-joint errors (NaN where not observed)."""
+    its per-joint errors (NaN where not observed); return the first two (NaN where none)."""
     if uv is None:
-        return
+        return np.nan, np.nan
     err = point_errors(uv, observed, MIN_CONFIDENCE)
     keep = np.isfinite(err)
+    medians = [np.nan, np.nan]
     if keep.any():
-        all_out.append(float(np.nanmedian(err)))
+        medians[0] = float(np.nanmedian(err))
+        all_out.append(medians[0])
     if (keep & body_mask).any():
-        body_out.append(float(np.nanmedian(err[body_mask])))
+        medians[1] = float(np.nanmedian(err[body_mask]))
+        body_out.append(medians[1])
     per_joint.append(err)
+    return medians[0], medians[1]
+
+
+def _gap(pairs: list[tuple[float, float]]) -> dict | None:
+    """Tracks minus DLT, median px over the frame sets both cover, with its 95 % moving-block bootstrap
+    interval (runs of ``GAP_BLOCK`` frame sets); None where too few frame sets."""
+    if len(pairs) < 2 * GAP_BLOCK:
+        return None
+    x = np.asarray(pairs)
+    return median_gap_interval(x[:, 0], x[:, 1], block=GAP_BLOCK).to_json()
+
+
+def _gap_text(gap: dict | None) -> str:
+    return "-" if gap is None else f"{gap['gap']:+.2f} [{gap['low']:+.2f}, {gap['high']:+.2f}]"
 
 
 def _nanmedian(values: list[float]) -> float | None:
