@@ -132,12 +132,14 @@ BLAZEPOSE_FIT_TTA: TTAConfig = dataclasses.replace(
     lr=3e-2,
     confidence_threshold=0.5,
     landmark_calibration=True,
+    landmark_ridge=1e-5,
     weights=dataclasses.replace(
         PAPER_TTA_DEFAULTS["camerahmr"].weights,
         kp=1e2,
         ana=1e2,
         reg_orient=3e0,
         con_pose=1.5e1,
+        virtual_orient=3e1,
         virtual_2d=1e2,
     ),
 )
@@ -181,6 +183,18 @@ parameters (its own state), not a learned token, so the paper's CameraHMR column
   mean gap to DLT +0.83 -> +0.36 px (tools/heldout_camera.py); `mvhmr-logs demo` MPJPE / PA-MPJPE
   25.7 / 18.3 -> 26.3 / 18.4 mm (face only 25.4 / 17.9, all 30.9 / 20.2: see landmarks.POINT_SCOPES).
   The synthetic benchmark calls run_tta directly and is unaffected.
+- landmark_ridge = 1e-5 and virtual_orient = 30 (until 2026-12-20: 1e-4, and the paper's 300; measured
+  that day, AMD EPYC, 2 cores): a weaker pull of each new landmark towards its old definition lets it
+  reach where the cameras put it, and a weaker tie of the fused body's orientation to the per-view
+  bodies' (each from one view) lets the cameras' 2D turn it. Held-out-camera gap to DLT, cam01 / cam02 /
+  cam03 / cam04 px: +0.19 / -0.11 / +0.18 / +0.55 (mean +0.21, body joints +0.08) -> -0.14 / -0.01 /
+  +0.07 / +0.15 (+0.02; body joints -0.10); ridge 1e-5 alone +0.02 (body +0.06), 1e-6 +0.10 (cam03's body
+  joints +0.82), virtual_orient 30 alone +0.17 (body -0.05). `mvhmr-logs demo` seeds 0 / 1 / 2 MPJPE /
+  PA-MPJPE 27.4 / 18.9, 20.3 / 15.4, 29.4 / 20.7 -> 25.7 / 18.8, 19.6 / 15.3, 29.7 / 20.7 mm; the
+  side-by-side two-person demo 27.6 / 20.6 and 16.2 / 12.8 -> 26.6 / 20.2 and 15.6 / 12.4, the crossing
+  one 67.0 / 56.1 and 63.5 / 63.3 -> 66.5 / 55.2 and 63.1 / 62.8; synthetic (8 scenes, virtual_orient
+  only: no landmarks there) seeds 0 / 1 MPJPE 17.7 / 13.5 -> 16.9 / 13.7 mm, MPVPE 25.3 / 20.3 -> 24.1 /
+  20.8. Every other figure in these notes was measured with the old two values.
 - virtual_con_triangulated = 1 (the paper's tie of the virtual view to the per-view bodies; 0 is
   ours, `[tta] virtual_con_triangulated = 0`, measured 2026-12-20): cutting the tie where two calibrated
   cameras see the subject gives `mvhmr-logs demo` seeds 0 / 1 / 2 MPJPE 27.4 / 20.3 / 29.4 -> 21.4 / 19.6 /

@@ -42,6 +42,14 @@ the unnormalised DLT that Pose2Sim uses gives 13.32, 6.57, 15.40, 8.50, a pixel 
 13.13, 6.58, 15.38, 8.98, the baseline now 13.26, 6.57, 15.46, 8.35 (one-off script, 2026-12-20). Every figure
 below this paragraph and before 2026-12-20 is against the old baseline.
 
+Measured 2026-12-20 with that day's defaults (landmark_ridge 1e-5, virtual_orient 30; AMD EPYC,
+2 cores), median px, tracks / DLT, gap [95 % interval]: cam01 13.13 / 13.26, -0.14 [-0.81, +0.76];
+cam02 6.56 / 6.57, -0.01 [-0.47, +0.36]; cam03 15.53 / 15.46, +0.07 [-0.37, +0.59]; cam04 8.50 /
+8.35, +0.15 [-0.36, +0.74] (mean gap +0.02 px); body joints 13.03 / 12.72, 5.84 / 6.32, 15.42 /
+15.01, 6.84 / 7.45 (-0.10 px); a track row for every frame set. Smoothed at 6 Hz: 12.77, 6.62,
+15.37, 8.21 (-0.17 px). Every figure below this paragraph is from the defaults
+before that change (landmark_ridge 1e-4, virtual_orient 300).
+
 Measured 2026-12-20 (AMD EPYC, 2 cores; landmark targets and L_virtual_2d in metres at the subject), median
 px, tracks / DLT: cam01 13.50 / 13.26, cam02 6.46 / 6.57, cam03 15.64 / 15.46, cam04 8.92 / 8.35 (mean gap
 +0.22 px); body joints 13.33 / 12.72, 6.11 / 6.32, 15.34 / 15.01, 7.21 / 7.45 (+0.12 px); a track row for
