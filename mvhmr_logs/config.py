@@ -219,11 +219,10 @@ parameters (its own state), not a learned token, so the paper's CameraHMR column
   fused body's size, the shape tie kept; tried 2026-12-20, not kept) leaves the knee at 10.7 deg, and the
   shape tie alone (the orientation, pose and vertex ties cut) at 7.7: the per-view bodies, pulled
   together by con_pose, hold the knee straighter than their own cameras' 2D do (the paper's con_pose = 5:
-  9.6 deg). That tie (weight 100,
-  metres) gave `mvhmr-logs demo` seeds 0 / 1 / 2 MPJPE 25.0 / 20.6 / 26.4 mm, the crossing demo 68.7 /
-  55.5 and 67.7 / 64.7, synthetic seeds 0 / 1 16.3 / 14.5 (17.7 / 13.5), the held-out gap +0.18 px but
-  +0.26 over the body joints (cam03's +1.2); compared at the per-view bodies' own size (unscaled) it
-  shrank the demo's person by 9% (MPJPE 65 mm).
+  9.6 deg). That tie (weight 100, metres) gave `mvhmr-logs demo` seeds 0 / 1 / 2 MPJPE 25.0 / 20.6 / 26.4
+  mm, the crossing demo 68.7 / 55.5 and 67.7 / 64.7, synthetic seeds 0 / 1 16.3 / 14.5 (17.7 / 13.5), the
+  held-out gap +0.18 px but +0.26 over the body joints (cam03's +1.2); compared at the per-view bodies'
+  own size (unscaled) it shrank the demo's person by 9% (MPJPE 65 mm).
 - view_outlier = 0 (off; ours, `[tta] view_outlier = 0.2` turns it on, measured 2026-12-20): before the fit,
   a calibrated view's keypoint is dropped where it disagrees with the other calibrated views' triangulation
   by more than that many subject box sides, one view at a time while more than two see the point, the view

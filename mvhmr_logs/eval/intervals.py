@@ -6,7 +6,7 @@ its detector's errors barely change in a sixth of a second), so resampling singl
 ``scipy.stats.bootstrap`` does, draws intervals too narrow. The moving-block bootstrap (Künsch 1989)
 resamples runs of ``block`` consecutive frame sets instead, which keeps the correlation within a run. Both
 methods are resampled at the same frame sets (paired). Hand-written because no small, well-kept package
-offers it (``arch`` does, with a statistics stack this project does not need); it is ten lines.
+offers it (``arch`` does, with a statistics stack this project does not need); it is a few lines.
 """
 
 from __future__ import annotations
