@@ -194,7 +194,10 @@ parameters (its own state), not a learned token, so the paper's CameraHMR column
   side-by-side two-person demo 27.6 / 20.6 and 16.2 / 12.8 -> 26.6 / 20.2 and 15.6 / 12.4, the crossing
   one 67.0 / 56.1 and 63.5 / 63.3 -> 66.5 / 55.2 and 63.1 / 62.8; synthetic (8 scenes, virtual_orient
   only: no landmarks there) seeds 0 / 1 MPJPE 17.7 / 13.5 -> 16.9 / 13.7 mm, MPVPE 25.3 / 20.3 -> 24.1 /
-  20.8. Every other figure in these notes was measured with the old two values.
+  20.8. Every other figure in these notes was measured with the old two values. Lower still (same day):
+  virtual_orient 10 gives a held-out mean gap of -0.09 px (cam03 / cam04 +0.02 / +0.01), but `mvhmr-logs
+  demo` seeds 0 / 1 / 2 MPJPE 25.8 / 20.7 / 30.2 mm and synthetic 17.1 / 14.0; 3 gives +0.06 px; so 30 stays
+  (tools/heldout_camera.py lists these and the other settings tried with these defaults).
 - virtual_con_triangulated = 1 (the paper's tie of the virtual view to the per-view bodies; 0 is
   ours, `[tta] virtual_con_triangulated = 0`, measured 2026-12-20): cutting the tie where two calibrated
   cameras see the subject gives `mvhmr-logs demo` seeds 0 / 1 / 2 MPJPE 27.4 / 20.3 / 29.4 -> 21.4 / 19.6 /

@@ -47,8 +47,32 @@ Measured 2026-12-20 with that day's defaults (landmark_ridge 1e-5, virtual_orien
 cam02 6.56 / 6.57, -0.01 [-0.47, +0.36]; cam03 15.53 / 15.46, +0.07 [-0.37, +0.59]; cam04 8.50 /
 8.35, +0.15 [-0.36, +0.74] (mean gap +0.02 px); body joints 13.03 / 12.72, 5.84 / 6.32, 15.42 /
 15.01, 6.84 / 7.45 (-0.10 px); a track row for every frame set. Smoothed at 6 Hz: 12.77, 6.62,
-15.37, 8.21 (-0.17 px). Every figure below this paragraph is from the defaults
-before that change (landmark_ridge 1e-4, virtual_orient 300).
+15.37, 8.21 (-0.17 px).
+
+Tried on top of those defaults (same machine, same day), none kept; gap cam01 / cam02 / cam03 / cam04 px
+(mean; body joints' mean), against the default's -0.14 / -0.01 / +0.07 / +0.15 (+0.02; -0.09):
+``virtual_orient`` 10: -0.37 / -0.03 / +0.02 / +0.01 (-0.09; -0.16), but `mvhmr-logs demo` seeds 0 / 1 / 2
+MPJPE 25.7 / 19.6 / 29.7 -> 25.8 / 20.7 / 30.2 mm and synthetic seeds 0 / 1 16.9 / 13.7 -> 17.1 / 14.0
+(the crossing demo 0.5 mm better); ``virtual_orient`` 3: +0.01 / +0.01 / +0.15 / +0.06 (+0.06; -0.12);
+``virtual_pose`` 3 (the paper's 10): -0.45 / +0.07 / +0.35 / +0.70 (+0.17); 30: +0.09 / -0.10 / +0.32 /
++0.12 (+0.11); a second landmark round (fit again with the new points, redefine again): -0.30 / +0.09 /
++0.31 / +0.40 (+0.13); 400 steps: -0.09 / +0.04 / +0.35 / +0.14 (+0.11); 2D points weighted by their
+confidence past the threshold: -0.09 / +0.04 / +0.19 / +0.15 (+0.07); each per-view body's pose also pulled
+towards the fused body's (detached, weight 15, so the per-view bodies follow the cameras instead of holding
+the fused one): -0.43 / +0.04 / +0.28 / +0.88 (+0.19; right knee RMS flexion difference to DLT 10.5 ->
+10.0 deg); the fused body's shape held at one value for the whole run (the median of the default run's
+rows, a test of the idea before building it): -0.04 / +0.12 / +0.30 / +0.29 (+0.17). cam03's gap is +0.19
+to +0.35 px in seven of these nine runs, so the default's +0.07 is likely the lucky side of its noise.
+The recording's cameras disagree with each other by 1-2 deg (the data's README), but refining them on the
+person does not carry over to a camera left out: with the centres fixed and the rotations refined by
+bundle adjustment on the person's keypoints (soft-L1), the four cameras' median residual halves (6.6 ->
+3.7 px, rotations moved 0.8-2.0 deg), yet DLT of three refined cameras predicts the fourth 3.5-12.6 px
+worse than with the recorded rotations; refining the poses of two cameras against a third held fixed gives
+cam01 13.34 / 14.66 / 13.58 px (by the camera fixed) against 13.26. The person's points fit each camera's
+own view-dependent bias.
+
+Every figure below this paragraph is from the defaults before that change (landmark_ridge 1e-4,
+virtual_orient 300).
 
 Measured 2026-12-20 (AMD EPYC, 2 cores; landmark targets and L_virtual_2d in metres at the subject), median
 px, tracks / DLT: cam01 13.50 / 13.26, cam02 6.46 / 6.57, cam03 15.64 / 15.46, cam04 8.92 / 8.35 (mean gap
