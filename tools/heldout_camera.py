@@ -50,7 +50,7 @@ cam02 6.56 / 6.57, -0.01 [-0.47, +0.36]; cam03 15.53 / 15.46, +0.07 [-0.37, +0.5
 15.37, 8.21 (-0.17 px).
 
 Tried on top of those defaults (same machine, same day), none kept; gap cam01 / cam02 / cam03 / cam04 px
-(mean; body joints' mean), against the default's -0.14 / -0.01 / +0.07 / +0.15 (+0.02; -0.09):
+(mean; body joints' mean), against the default's in the paragraph above (+0.02; -0.09):
 ``virtual_orient`` 10: -0.37 / -0.03 / +0.02 / +0.01 (-0.09; -0.16), but `mvhmr-logs demo` seeds 0 / 1 / 2
 MPJPE 25.7 / 19.6 / 29.7 -> 25.8 / 20.7 / 30.2 mm and synthetic seeds 0 / 1 16.9 / 13.7 -> 17.1 / 14.0
 (the crossing demo 0.5 mm better); ``virtual_orient`` 3: +0.01 / +0.01 / +0.15 / +0.06 (+0.06; -0.12);
