@@ -51,7 +51,8 @@ MIN_CONFIDENT_KEYPOINTS = 6  # a view "sees" the subject with at least this many
 LANDMARKS_FILE = "landmarks.json"  # the run's landmark self-calibration, reused on resume
 RIG_FILE = "rig.json"  # a self-calibrated run's recovered camera poses, reused on resume
 LOCK_FILE = ".lock"  # held by the process that owns the run
-PEOPLE_KEY = "people"  # a chunk record's people tracker state (--max-people > 1)
+PEOPLE_KEY = "people"  # a chunk record's subject selector or people tracker state
+DETECTOR_KEY = "detector"  # a chunk record's detector tracking state (BlazePose's tracked crops)
 FOLLOWS = "follows"  # take_up_tracking: this process fitted the chunk just before
 NEW_SEGMENT = "new segment"  # take_up_tracking: the chunk before is another process's
 RIG_SEGMENTS = tuple(  # keypoint pairs a person keeps at one distance, for the recovered rig's scale
@@ -152,7 +153,8 @@ class Pipeline:
         self.backbone = backbone
         self.tta_config = tta_config
         self._selector: Any = None
-        self._people_state: dict[str, Any] | None = None  # restored on resume, taken up by the tracker
+        # restored on resume, taken up by the selector (one person) or the people tracker
+        self._people_state: dict[str, Any] | None = None
         # the tracking segment (export/stitching.py) this process's tracker is in; first: ids are final
         self.segment: dict[str, Any] = {"start": 0, "first": True}
 
@@ -171,18 +173,16 @@ class Pipeline:
             names = get_layout(layout).names
             if self.options.max_people > 1:
                 self._selector = PeopleTracker(names, self.options.max_people)
-                if self._people_state is not None:
-                    self._selector.restore(self._people_state)
             else:
                 self._selector = SubjectSelector(names)
+            if self._people_state is not None:
+                self._selector.restore(self._people_state)
         if self.options.max_people > 1:
             return self._selector.update(detections, self.cameras)
         return {0: self._selector.update(detections, self.cameras)}
 
     def people_state(self) -> dict[str, Any] | None:
-        """The people tracker's state after the frame sets so far (``max_people`` > 1), for a resume."""
-        if self.options.max_people == 1:
-            return None
+        """The subject selector's or people tracker's state after the frame sets so far, for a resume."""
         return self._selector.state() if self._selector is not None else self._people_state
 
     def restore_people(self, state: dict[str, Any] | None) -> None:
@@ -191,7 +191,8 @@ class Pipeline:
 
     def take_up_tracking(self, first_frame: int, before: ChunkRecord | None | str) -> None:
         """Where the tracking of the chunk starting at ``first_frame`` comes from: ``before`` the
-        finished chunk just before it (go on with its people and tracking segment), None (the chunk
+        finished chunk just before it (go on with its people, the detector's tracked crops and the
+        tracking segment, so a resumed run detects and selects as an uninterrupted one), None (the chunk
         begins the run: the run's first segment), or ``FOLLOWS`` (this process fitted the chunk just
         before: nothing changes). Anything else starts a new segment, whose ids are stitched on
         (export/stitching.py)."""
@@ -199,6 +200,8 @@ class Pipeline:
             return
         if isinstance(before, ChunkRecord):
             self.restore_people(before.info.get(PEOPLE_KEY))
+            if DETECTOR_KEY in before.info:  # records of older runs have none: tracking starts afresh
+                self.detector.restore(before.info[DETECTOR_KEY])
             self.segment = before.info.get(SEGMENT_KEY, {"start": before.first_frame, "first": True})
         else:
             self.restore_people(None)
@@ -741,8 +744,10 @@ def _run_chunk(
     stats.framesets_used = len({r.frame_index for r in rows})
     stats.timings_s["total"] += time.perf_counter() - t_chunk
     info = stats.to_json()
-    if run.options.max_people > 1:  # where a resume picks the people up again, and what stitching needs
-        info[PEOPLE_KEY] = run.stages.people_state()
+    # where a resume picks the detector's tracked crops and the people up again
+    info[DETECTOR_KEY] = run.stages.detector.state()
+    info[PEOPLE_KEY] = run.stages.people_state()
+    if run.options.max_people > 1:  # what stitching needs
         info[SEGMENT_KEY] = dict(run.stages.segment)
         info[ENDS_KEY] = person_ends(rows)
     record = ChunkRecord(index, chunk[0].frame_index, chunk[-1].frame_index, info)

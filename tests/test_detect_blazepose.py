@@ -194,6 +194,32 @@ def test_tracking_skips_the_detector_and_matches_redetection(models_dir: Path, f
 
 
 @pytest.mark.shared_data
+def test_a_restored_detector_tracks_as_the_uninterrupted_one(models_dir: Path, first_frames: list) -> None:
+    """A resume restores BlazePose's tracked crops from the last finished chunk's JSON record, and
+    detects the next frame sets to the bit as the run that never stopped; started cold it would
+    detect the person anew and crop elsewhere."""
+    def detector():
+        return make_detector("blazepose", models_dir=models_dir, num_threads=1)
+
+    whole = detector()
+    expected = [whole.detect(fs) for fs in first_frames]
+    first = detector()
+    for fs in first_frames[:3]:
+        first.detect(fs)
+    resumed, cold = detector(), detector()
+    resumed.restore(json.loads(json.dumps(first.state())))
+    gaps = []
+    for fs, out in zip(first_frames[3:], expected[3:], strict=True):
+        again, fresh = resumed.detect(fs), cold.detect(fs)
+        for camera in fs.camera_names:
+            np.testing.assert_array_equal(again.subject(camera).keypoints, out.subject(camera).keypoints)
+            cold_xy, warm_xy = fresh.subject(camera).keypoints[:, :2], out.subject(camera).keypoints[:, :2]
+            gaps.append(np.abs(cold_xy - warm_xy).max())
+    assert resumed.detector_calls == 0 and cold.detector_calls == len(first_frames[0].camera_names)
+    assert max(gaps) > 0.5  # pixels: a cold start takes another path
+
+
+@pytest.mark.shared_data
 @pytest.mark.slow
 def test_mirrored_front_view_is_caught_on_the_real_recording(models_dir: Path, real_mcap: Path) -> None:
     """cam02 (a front view, face pixelated) is mirrored by BlazePose in many frames from 35 on;

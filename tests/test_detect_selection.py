@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import json
 
 import numpy as np
 import pytest
@@ -164,6 +165,33 @@ def test_whole_rig_mirrored_at_once_is_caught_by_3d_continuity() -> None:
         for name in cameras:
             np.testing.assert_allclose(out.subject(name).keypoints, true_views[name].keypoints, atol=1e-9)
     assert selector.stats.swaps_corrected == 8
+
+
+@pytest.mark.parametrize("calibrated", [True, False])
+def test_a_restored_selector_goes_on_as_the_uninterrupted_one(calibrated: bool) -> None:
+    """A resume restores the selector from the last finished chunk's JSON record: the frame sets
+    after it select as if the run had never stopped (calibrated: the whole rig mirrored at once, which
+    only the memory of the frames before can catch)."""
+    every = {name: range(12, 14) for name in ring_cameras()}
+    cameras, dets, truth = scene(frames=16, swap=every)
+    use = cameras if calibrated else _uncalibrated(cameras)
+    whole = SubjectSelector(NAMES)
+    expected = [whole.update(det, use) for det in dets]
+    first = SubjectSelector(NAMES)
+    for det in dets[:12]:
+        first.update(det, use)
+    resumed = SubjectSelector(NAMES)
+    resumed.restore(json.loads(json.dumps(first.state())))
+    cold = SubjectSelector(NAMES)
+    for det, out in zip(dets[12:], expected[12:], strict=True):
+        again, fresh = resumed.update(det, use), cold.update(det, use)
+        for name in cameras:
+            np.testing.assert_array_equal(again.subject(name).keypoints, out.subject(name).keypoints)
+            if calibrated:  # (without calibration the views' shapes decide the sides, frame by frame)
+                true = truth[det.frame_index][name].keypoints
+                np.testing.assert_array_equal(out.subject(name).keypoints, true)
+                # without the memory the mirrored rig is taken as it is
+                assert not np.allclose(fresh.subject(name).keypoints, out.subject(name).keypoints)
 
 
 def test_first_frame_picks_the_subject_without_history() -> None:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import numpy as np
@@ -215,25 +216,31 @@ def test_config_file_tta_table(tmp_path) -> None:
 @pytest.mark.shared_data
 @pytest.mark.slow
 def test_real_recording_first_frames(real_mcap, tmp_path) -> None:
-    result = process(
-        ProcessOptions(
-            input=real_mcap,
-            out_dir=tmp_path,
-            end_s=0.05,
-            steps=10,
-            batch_frames=2,
-            rrd_images="none",
-            device="cpu",
-            quiet=True,
-        )
+    options = ProcessOptions(
+        input=real_mcap,
+        out_dir=tmp_path / "whole",
+        end_s=0.05,
+        steps=10,
+        batch_frames=2,
+        rrd_images="none",
+        device="cpu",
+        quiet=True,
     )
-    table = pq.read_table(tmp_path / "tracks.parquet")
+    result = process(options)
+    table = pq.read_table(tmp_path / "whole" / "tracks.parquet")
     assert table.schema.remove_metadata().equals(tracks_schema())
     assert table.num_rows >= 2
     assert np.all(np.isfinite(np.asarray(table.column("reprojection_error_px").to_pylist())))
     # the data README: a good calibration + keypoints give ~6-9 px in these images
     assert np.median(table.column("reprojection_error_px").to_pylist()) < 25.0
     assert result.run["mode"] == "calibrated"
+    # interrupted after its first chunk, the run resumes with BlazePose's tracked crops and the
+    # subject's memory where they were, and gives the same table to the bit
+    resumed = dataclasses.replace(options, out_dir=tmp_path / "resumed")
+    with pytest.raises(SimulatedCrash):
+        process(dataclasses.replace(resumed, fail_after_chunks=1))
+    assert process(resumed).resumed_after_frame == 1
+    assert pq.read_table(tmp_path / "resumed" / "tracks.parquet").equals(table)
 
 
 def test_cli_process_resumes_nothing_when_complete_and_rejects_bad_flags(scene, full_run) -> None:

@@ -8,6 +8,8 @@ thresholds are applied downstream (TTA), never here.
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from collections.abc import Mapping
+from typing import Any
 
 import numpy as np
 
@@ -49,3 +51,13 @@ class Detector(ABC):
 
     def reset(self) -> None:  # noqa: B027 - optional hook
         """Forget tracking state (called at discontinuities: seeks, skipped frames)."""
+
+    def state(self) -> dict[str, Any] | None:
+        """What the detector carries from one frame set to the next (tracked crops), JSON-ready, for
+        ``restore``; None when it carries nothing."""
+        return None
+
+    def restore(self, state: Mapping[str, Any] | None) -> None:  # noqa: B027 - optional hook
+        """Go on from ``state`` (what ``state`` gave after the last frame set a run finished), so a
+        resumed run detects as an uninterrupted one; None: forget the tracking state."""
+        self.reset()

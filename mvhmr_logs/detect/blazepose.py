@@ -21,8 +21,10 @@ merged), and the detector looks for the missing one.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from ai_edge_litert.interpreter import Interpreter
@@ -146,6 +148,38 @@ class BlazePoseDetector(Detector):
 
     def reset(self) -> None:
         self._state.clear()
+
+    def state(self) -> dict[str, Any]:
+        """Per camera the tracked crops (image pixels, radians), the last frame index and the frames
+        since the detector last ran; the next track id. Plain floats: JSON gives them back exactly."""
+        return {
+            "next_id": self._next_id,
+            "cameras": {
+                name: {
+                    "last_frame": s.last_frame,
+                    "frames_since_detect": s.frames_since_detect,
+                    "tracks": [
+                        {"center": list(t.rect.center), "size": t.rect.size, "rotation": t.rect.rotation,
+                         "track_id": t.track_id}
+                        for t in s.tracks
+                    ],
+                }
+                for name, s in self._state.items()
+            },
+        }
+
+    def restore(self, state: Mapping[str, Any] | None) -> None:
+        self.reset()
+        if state is None:
+            return
+        self._next_id = int(state["next_id"])
+        for name, s in state["cameras"].items():
+            tracks = [
+                _Track(RotatedRect((float(t["center"][0]), float(t["center"][1])), float(t["size"]),
+                                   float(t["rotation"])), int(t["track_id"]))
+                for t in s["tracks"]
+            ]
+            self._state[name] = _CameraState(tracks, int(s["last_frame"]), int(s["frames_since_detect"]))
 
     def stats(self) -> ViewStats:
         return ViewStats(self.detector_calls, self.landmark_calls)

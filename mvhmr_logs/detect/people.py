@@ -86,27 +86,28 @@ class PeopleTracker:
         return dict(sorted(found.items()))
 
     def state(self) -> dict[str, Any]:
-        """The tracked people's last 3D keypoints (world metres, null where unseen) and frame, and the
-        next id: JSON-ready, for ``restore``."""
-        people = []
-        for pid in sorted(self._people):
-            selector = self._people[pid]
-            points = selector.subject_points3d
-            if points is None:
-                continue
-            rows = [[None if not np.isfinite(x) else float(x) for x in p] for p in points]
-            people.append({"id": pid, "frame": selector.subject_frame, "points3d": rows})
+        """The tracked people (each one's selector memory: last 3D keypoints, world metres, and last
+        detection per view) and the next id: JSON-ready, for ``restore``."""
+        people = [
+            {"id": pid, "selector": selector.state()}
+            for pid, selector in sorted(self._people.items())
+            if selector.subject_points3d is not None
+        ]
         return {"next_id": self._next_id, "people": people}
 
     def restore(self, state: Mapping[str, Any]) -> None:
-        """Carry on from ``state`` (as ``state`` returned it): the same ids for the same people."""
+        """Carry on from ``state`` (as ``state`` returned it): the same ids for the same people. Also
+        takes the records of runs before selectors were saved whole (``points3d`` and ``frame``)."""
         self._people = {}
         for person in state.get("people", ()):
-            points = np.array(
-                [[np.nan if x is None else x for x in p] for p in person["points3d"]], dtype=float
-            )
             selector = SubjectSelector(self.names, self.config, reacquire=False)
-            selector.seed(points, int(person["frame"]))
+            if "selector" in person:
+                selector.restore(person["selector"])
+            else:
+                points = np.array(
+                    [[np.nan if x is None else x for x in p] for p in person["points3d"]], dtype=float
+                )
+                selector.seed(points, int(person["frame"]))
             self._people[int(person["id"])] = selector
         self._next_id = max([int(state.get("next_id", 0)), *(p + 1 for p in self._people)])
 

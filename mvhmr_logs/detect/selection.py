@@ -43,11 +43,13 @@ import itertools
 import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
+from typing import Any
 
 import cv2
 import numpy as np
 import torch
 
+from mvhmr_logs.detect.state import array_from_json, array_to_json
 from mvhmr_logs.geometry.procrustes import similarity_procrustes
 from mvhmr_logs.geometry.projection import camera_tensors, projection_matrix
 from mvhmr_logs.geometry.triangulation import triangulate
@@ -245,6 +247,33 @@ class SubjectSelector:
     def subject_frame(self) -> int:
         """The frame index of ``subject_points3d`` (far in the past when there is none)."""
         return self._points3d_frame
+
+    def state(self) -> dict[str, Any]:
+        """Everything ``update`` remembers between frame sets (each view's last subject, the last 3D
+        keypoints), JSON-ready, for ``restore``."""
+        views = {
+            camera: {
+                "keypoints": array_to_json(m.keypoints),
+                "box_height": m.box_height,
+                "facing": None if m.facing is None else array_to_json(m.facing),
+                "frame": m.frame_index,
+            }
+            for camera, m in self._views.items()
+        }
+        points = None if self._points3d is None else array_to_json(self._points3d)
+        return {"views": views, "points3d": points, "frame": self._points3d_frame}
+
+    def restore(self, state: Mapping[str, Any]) -> None:
+        """Go on from ``state`` (what ``state`` gave): the next ``update`` selects as this one would have."""
+        self.reset()
+        for camera, m in state["views"].items():
+            facing = None if m["facing"] is None else array_from_json(m["facing"])
+            self._views[camera] = _ViewMemory(
+                array_from_json(m["keypoints"]), float(m["box_height"]), facing, int(m["frame"])
+            )
+        if state["points3d"] is not None:
+            self._points3d = array_from_json(state["points3d"])
+        self._points3d_frame = int(state["frame"])
 
     def seed(self, points3d: np.ndarray, frame: int) -> None:
         """Follow the subject whose keypoints (K, 3, world metres, NaN: unknown) were these at ``frame``."""

@@ -15,6 +15,7 @@ markers (layout ``synthpose52`` of ``mvhmr_logs.body.keypoints``).
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -82,6 +83,12 @@ class SynthPoseDetector(Detector):
 
     def reset(self) -> None:
         self.box_detector.reset()
+
+    def state(self) -> dict[str, Any] | None:
+        return self.box_detector.state()
+
+    def restore(self, state: Mapping[str, Any] | None) -> None:
+        self.box_detector.restore(state)
 
     def _detect_view(
         self, camera_name: str, image_rgb: np.ndarray, camera: CameraModel | None, frameset: FrameSet

@@ -9,9 +9,11 @@ sits below ``pipeline`` and never imports it. Only the options and the plan cros
 so a Ray cluster needs the package installed on every node and the recording and the output folder
 on a filesystem every node sees.
 
-Each worker starts its share like a resumed run: the subject tracking begins afresh at its first
-chunk. A chunk's fit does not depend on other chunks, so the tracks equal those of one process.
-With several people each share's tracker has ids of its own, which the owner stitches on
+Each worker starts the tracking (BlazePose's tracked crops, the subject's memory) afresh at its
+share's first chunk, unless the chunk before it finished in an earlier run, whose saved state it
+takes up as a resume does. A chunk's fit does not depend on other chunks, so with keypoints from the
+log the tracks equal those of one process; with BlazePose a share's crops take another path from its
+first frame set on. With several people each share's tracker has ids of its own, which the owner stitches on
 (export/stitching.py).
 """
 
