@@ -9,9 +9,9 @@ alternating one process (torch on all cores) and N workers (``--worker-threads``
 (above 1: the workers are faster), the landmark calibration's share (done once, before the workers
 start), the two runs' mean reprojection error, and how far apart their joints are (median and
 largest, per joint, over the rows that moved at all). A chunk's fit does not depend on which
-process ran it, but every worker starts BlazePose's tracking afresh at its first frame set (a
-resumed run takes up the state saved with the chunk before; a worker's share has no such chunk yet),
-and the tracked crops then take another path: the keypoints of later shares
+process ran it, but every worker starts BlazePose's tracking afresh at its share's first frame set
+(the chunk before it is another worker's, not fitted yet, where a resumed run takes up the state
+saved with the chunk before), and the tracked crops then take another path: the keypoints of later shares
 differ by a few pixels, which the fit carries into the joints. With ``--detector log`` the two runs
 agree to float rounding. With ``--max-people N`` > 1 the rows are paired by frame set and person id,
 and ``person_ids_equal`` says whether the workers' stitched ids (export/stitching.py) are one process's.
