@@ -63,6 +63,11 @@ the fused one): -0.43 / +0.04 / +0.28 / +0.88 (+0.19; right knee RMS flexion dif
 10.0 deg); the fused body's shape held at one value for the whole run (the median of the default run's
 rows, a test of the idea before building it): -0.04 / +0.12 / +0.30 / +0.29 (+0.17). cam03's gap is +0.19
 to +0.35 px in seven of these nine runs, so the default's +0.07 is likely the lucky side of its noise.
+A temporal prior inside the fit (tried 2026-12-21, a one-off patch): the fused body's world keypoints'
+second difference over each three consecutive frame sets of a chunk (L1 in metres, on the virtual view's
+objective), weight 30: -0.22 / -0.07 / +0.13 / +0.09 (-0.02; -0.02); 100: -0.40 / +0.01 / +0.07 / +0.11
+(-0.05; -0.10). The default's tracks filtered after the fit (6 Hz, below) gain more, and neither brings
+cam03 and cam04 to DLT.
 The recording's cameras disagree with each other by 1-2 deg (the data's README), but refining them on the
 person does not carry over to a camera left out: with the centres fixed and the rotations refined by
 bundle adjustment on the person's keypoints (soft-L1), the four cameras' median residual halves (6.6 ->
