@@ -66,7 +66,7 @@ to +0.35 px in seven of these nine runs, so the default's +0.07 is likely the lu
 A temporal prior inside the fit (tried 2026-12-21, a one-off patch): the fused body's world keypoints'
 second difference over each three consecutive frame sets of a chunk (L1 in metres, on the virtual view's
 objective), weight 30: -0.22 / -0.07 / +0.13 / +0.09 (-0.02; -0.02); 100: -0.40 / +0.01 / +0.07 / +0.11
-(-0.05; -0.10). The default's tracks filtered after the fit (6 Hz, below) gain more, and neither brings
+(-0.05; -0.10). The default's tracks filtered after the fit (6 Hz, above: -0.17) gain more; neither brings
 cam03 and cam04 to DLT.
 The recording's cameras disagree with each other by 1-2 deg (the data's README), but refining them on the
 person does not carry over to a camera left out: with the centres fixed and the rotations refined by
