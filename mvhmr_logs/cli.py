@@ -102,6 +102,10 @@ def process_cmd(
     subject_height: float = typer.Option(
         None, "--subject-height", help="The person's height (m): the scale of a self-calibrated rig."
     ),
+    flip_test: bool = typer.Option(
+        None, "--flip-test/--no-flip-test",
+        help="BlazePose also reads each crop mirrored and averages the answers (2x its time; default off).",
+    ),
     body_model: str = typer.Option(None, "--body-model", help="anny (default) | smpl."),
     smpl_model: str = typer.Option(None, "--smpl-model", help="Your SMPL model file."),
     device: str = typer.Option(None, "--device", help="auto (default: CUDA when available) | cpu | cuda."),
@@ -124,7 +128,8 @@ def process_cmd(
     flags = {"out_dir": out, "mode": mode, "cameras": cameras, "start_s": start, "end_s": end, "every": every,
              "min_views": min_views, "steps": steps, "backbone": backbone, "checkpoint": checkpoint,
              "detector": detector, "detector_weights": detector_weights, "models_dir": models_dir,
-             "max_people": max_people, "subject_height_m": subject_height, "body_model": body_model,
+             "max_people": max_people, "subject_height_m": subject_height, "flip_test": flip_test,
+             "body_model": body_model,
              "smpl_model": smpl_model, "device": device,
              "batch_frames": batch_frames, "rrd_images": rrd_images, "rrd_every": rrd_every,
              "overwrite": overwrite, "quiet": quiet, "workers": workers, "executor": executor,

@@ -11,8 +11,16 @@ import pytest
 
 from mvhmr_logs.detect import make_detector
 from mvhmr_logs.detect.anchors import ssd_anchor_centers
-from mvhmr_logs.detect.blazepose import BLAZEPOSE33_NAMES
-from mvhmr_logs.detect.decoding import RawDetection, decode_detections, refine_from_heatmap, weighted_nms
+from mvhmr_logs.detect.blazepose import BLAZEPOSE33_NAMES, FLIP_AGREE_CROP_PX, LANDMARK_SIZE, MIRROR_TWIN
+from mvhmr_logs.detect.decoding import (
+    RawDetection,
+    RawLandmarks,
+    decode_detections,
+    flip_averaged,
+    refine_from_heatmap,
+    unmirrored,
+    weighted_nms,
+)
 from mvhmr_logs.detect.models import resolve_models_dir
 from mvhmr_logs.detect.roi import (
     RotatedRect,
@@ -107,6 +115,52 @@ def test_heatmap_refinement_moves_to_the_peak() -> None:
     assert out[0, 0] * 64 == pytest.approx(20.3, abs=0.35)
     assert out[0, 1] * 64 == pytest.approx(40.0, abs=0.35)
     np.testing.assert_allclose(out[1], norm[1])  # no confident window: unchanged
+
+
+def _landmarks(xy: np.ndarray, seed: int = 0) -> RawLandmarks:
+    rng = np.random.default_rng(seed)
+    return RawLandmarks(xy=xy, visibility=rng.uniform(size=39), presence=rng.uniform(size=39),
+                        world_m=rng.normal(size=(39, 3)), pose_flag=0.9)
+
+
+def test_a_mirrored_crops_landmarks_go_back_to_their_place_and_side() -> None:
+    """What the model finds at pixel u of ``crop[:, ::-1]`` is at pixel n - 1 - u of the crop, and the
+    landmark it calls the left wrist is the body's right wrist."""
+    n = LANDMARK_SIZE
+    patch = np.zeros((n, n))
+    patch[170, 40] = 1.0  # (row v, column u): the right wrist, say
+    v, u = np.argwhere(patch[:, ::-1])[0]
+    left, right = BLAZEPOSE33_NAMES.index("left_wrist"), BLAZEPOSE33_NAMES.index("right_wrist")
+    xy = np.random.default_rng(1).uniform(0, n, size=(39, 2))
+    xy[left] = (u, v)
+    answer = _landmarks(xy)
+    back = unmirrored(answer, n, MIRROR_TWIN)
+    np.testing.assert_array_equal(back.xy[right], [40.0, 170.0])
+    assert back.visibility[right] == answer.visibility[left]
+    np.testing.assert_array_equal(back.world_m[right], answer.world_m[left] * [-1.0, 1.0, 1.0])
+    nose, centre = BLAZEPOSE33_NAMES.index("nose"), 33  # unpaired: they keep their index
+    assert back.xy[nose, 1] == answer.xy[nose, 1] and back.xy[centre, 0] == n - 1 - answer.xy[centre, 0]
+    twice = unmirrored(back, n, MIRROR_TWIN)
+    for a, b in ((twice.xy, answer.xy), (twice.world_m, answer.world_m), (twice.presence, answer.presence)):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_the_flip_test_averages_only_the_body_points_the_two_answers_agree_on() -> None:
+    xy = np.random.default_rng(2).uniform(0, LANDMARK_SIZE, size=(39, 2))
+    raw, other = _landmarks(xy, seed=3), _landmarks(xy + 2.0, seed=4)
+    far = 7
+    other.xy[far] += FLIP_AGREE_CROP_PX  # now 12.8 crop px from raw's: another reading of the body
+    out = flip_averaged(raw, other, 33, FLIP_AGREE_CROP_PX)
+    body = np.arange(33) != far
+    np.testing.assert_allclose(out.xy[:33][body], xy[:33][body] + 1.0)
+    for field in ("visibility", "world_m"):
+        mean, a, b = (getattr(x, field) for x in (out, raw, other))
+        np.testing.assert_allclose(mean[:33][body], 0.5 * (a + b)[:33][body])
+    np.testing.assert_array_equal(out.xy[far], raw.xy[far])
+    np.testing.assert_array_equal(out.world_m[far], raw.world_m[far])
+    # the alignment points place the next crop: raw's, as MediaPipe's tracking has them
+    np.testing.assert_array_equal(out.xy[33:], raw.xy[33:])
+    assert out.pose_flag == raw.pose_flag
 
 
 def test_unknown_detector_and_bad_max_people() -> None:
@@ -220,6 +274,36 @@ def test_a_restored_detector_tracks_as_the_uninterrupted_one(models_dir: Path, f
 
 
 @pytest.mark.shared_data
+def test_the_flip_test_reads_the_mirrored_crop_as_the_same_body(models_dir: Path, first_frames: list) -> None:
+    """On the real frames the model's answer on the mirrored crop, put back, lies near its answer on
+    the crop itself, each side on its side (crossed over they would be a shoulder width apart), and
+    the flip test's keypoints are their mean."""
+    from mvhmr_logs.detect.roi import crop
+
+    plain = make_detector("blazepose", models_dir=models_dir, num_threads=1, tracking=False)
+    detector = make_detector("blazepose", models_dir=models_dir, num_threads=1, tracking=False,
+                             flip_test=True)
+    fs = first_frames[0]
+    gaps, crossed = [], []
+    for camera in ("cam01", "cam03", "cam04"):
+        image = fs.images[camera].decode()
+        rect = detector.detect_persons(image)[0]
+        patch = crop(image, rect, LANDMARK_SIZE)
+        raw = detector._landmarks_on(patch)
+        mirror = unmirrored(detector._landmarks_on(patch[:, ::-1]), LANDMARK_SIZE, MIRROR_TWIN)
+        gaps.append(np.linalg.norm(raw.xy[:33] - mirror.xy[:33], axis=1))
+        crossed.append(np.linalg.norm(raw.xy[:33] - mirror.xy[:33][MIRROR_TWIN[:33]], axis=1))
+        averaged, averaged_px = detector.landmarks_in(image, rect)
+        _, plain_px = plain.landmarks_in(image, rect)
+        agree = gaps[-1] <= FLIP_AGREE_CROP_PX
+        np.testing.assert_allclose(averaged.xy[:33][agree], 0.5 * (raw.xy + mirror.xy)[:33][agree])
+        assert 0.1 < np.median(np.linalg.norm(averaged_px[:33] - plain_px[:33], axis=1)) < 4.0
+    shoulders = [BLAZEPOSE33_NAMES.index(n) for n in ("left_shoulder", "right_shoulder")]
+    assert np.median(np.concatenate(gaps)) < 3.0  # crop pixels (of 256)
+    assert np.median(np.stack(crossed)[:, shoulders]) > 5 * np.median(np.concatenate(gaps))
+
+
+@pytest.mark.shared_data
 @pytest.mark.slow
 def test_mirrored_front_view_is_caught_on_the_real_recording(models_dir: Path, real_mcap: Path) -> None:
     """cam02 (a front view, face pixelated) is mirrored by BlazePose in many frames from 35 on;
@@ -270,7 +354,7 @@ def test_matches_mediapipe_on_the_same_images(models_dir: Path, first_frames: li
     """
     reference = json.loads((Path(__file__).parent / "data" / "detect_mediapipe_frame0.json").read_text())
     detector = make_detector("blazepose", models_dir=models_dir, num_threads=1, tracking=False,
-                             refine_on_detect=False)
+                             refine_on_detect=False, flip_test=False)
     det = detector.detect(first_frames[0])
     for camera in ("cam01", "cam03", "cam04"):
         ref = np.array(reference["cameras"][camera]["landmarks_px_visibility"])

@@ -5,8 +5,10 @@ re-detecting baseline runs the person detector and one landmark pass per
 view (MediaPipe's static-image mode); tracking runs one landmark pass per
 view on the ROI from the previous frame's alignment landmarks. The two modes
 alternate for ``--repeats`` rounds and the best round of each counts (the
-machine is shared and noisy). Also timed: ``SubjectSelector`` (calibrated
-subject selection + swap fixing) per frame set on the tracked detections.
+machine is shared and noisy). Also timed: tracking with the flip test
+(``--flip-test``: a second landmark pass on each mirrored crop), and
+``SubjectSelector`` (calibrated subject selection + swap fixing) per frame set on
+the tracked detections.
 
     python tools/bench_detect.py ../shared/data/pose2sim_single_foxglove.mcap
 
@@ -57,13 +59,15 @@ def main() -> None:
     tracked = make_detector("blazepose", num_threads=args.threads)
     # The baseline at its cheapest: detector + one landmark pass per view (no second refining pass).
     redetect = make_detector("blazepose", num_threads=args.threads, tracking=False, refine_on_detect=False)
-    run(tracked, framesets[:3])  # warm-up (XNNPACK delegate set-up)
-    run(redetect, framesets[:3])
-    best = {"tracking": float("inf"), "redetect": float("inf")}
+    flipped = make_detector("blazepose", num_threads=args.threads, flip_test=True)
+    modes = (("tracking", tracked), ("redetect", redetect), ("flip_test", flipped))
+    for _, detector in modes:
+        run(detector, framesets[:3])  # warm-up (XNNPACK delegate set-up)
+    best = {name: float("inf") for name, _ in modes}
     calls = {}
     dets = []
     for _ in range(args.repeats):
-        for name, detector in (("tracking", tracked), ("redetect", redetect)):
+        for name, detector in modes:
             before = (detector.detector_calls, detector.landmark_calls)
             seconds, out = run(detector, framesets)
             calls[name] = (detector.detector_calls - before[0], detector.landmark_calls - before[1])
@@ -81,6 +85,7 @@ def main() -> None:
         "tracking_views_per_s": round(views / best["tracking"], 1),
         "redetect_views_per_s": round(views / best["redetect"], 1),
         "speedup": round(best["redetect"] / best["tracking"], 2),
+        "flip_test_time_ratio": round(best["flip_test"] / best["tracking"], 2),
         "tracking_ms_per_view": round(1000 * best["tracking"] / views, 2),
         "redetect_ms_per_view": round(1000 * best["redetect"] / views, 2),
         "detector_calls": {k: v[0] for k, v in calls.items()},
@@ -92,6 +97,8 @@ def main() -> None:
           f"({report['tracking_ms_per_view']} ms/view, detector ran {calls['tracking'][0]}×)")
     print(f"re-detecting : {report['redetect_views_per_s']:7.1f} views/s  "
           f"({report['redetect_ms_per_view']} ms/view, detector ran {calls['redetect'][0]}×)")
+    print(f"flip test    : {views / best['flip_test']:7.1f} views/s  "
+          f"({report['flip_test_time_ratio']}× tracking's time)")
     print(f"speed-up {report['speedup']}×; subject selection + swap fixing "
           f"{report['selection_ms_per_frameset']} ms per frame set")
     print(json.dumps(report))

@@ -21,7 +21,7 @@ their DLT lands inside the head, where no body surface is; triangulation
 reproduces such biases in an unseen view, a body model cannot.
 
     python tools/heldout_camera.py ../shared/data/pose2sim_single_foxglove.mcap --out heldout/ [--steps N]
-        [--held cam03,cam04] [--smooth-hz 6] [--config FILE.toml]
+        [--held cam03,cam04] [--smooth-hz 6] [--config FILE.toml] [--flip-test]
 
 ``--config`` runs every held-out ``process`` with that settings file (as ``process --config``: ``[tta]``
 and ``[tta.weights]`` included), to score a setting against the same DLT baseline.
@@ -193,11 +193,11 @@ GAP_BLOCK = 10  # frame sets per resampled run: 1/6 s at 60 fps, over which a fi
 
 
 def detections_all_views(
-    path: Path, detector_name: str, end_s: float | None, every: int = 1
+    path: Path, detector_name: str, end_s: float | None, every: int = 1, flip_test: bool = False
 ) -> tuple[dict, dict, str]:
     """frame_index → camera → (K, 3) subject keypoints; the cameras; the layout."""
     rec = open_recording(path, IngestOptions(end_s=end_s, every=every))
-    detector = make_detector(detector_name, recording=path)
+    detector = make_detector(detector_name, recording=path, **({"flip_test": True} if flip_test else {}))
     selector = None
     out: dict[int, dict[str, np.ndarray]] = {}
     layout = ""
@@ -249,10 +249,15 @@ def main() -> None:
         help="also score the tracks after `mvhmr-logs smooth` at this cut-off",
     )
     parser.add_argument("--config", type=Path, default=None, help="settings file for each process run")
+    parser.add_argument("--flip-test", action="store_true", help="as process --flip-test")
     args = parser.parse_args()
 
+    # the held-out camera's detections are made as the runs make theirs
+    flip_test = args.flip_test or load_options(args.recording, {}, args.config).flip_test
     t0 = time.perf_counter()
-    dets, cameras, layout = detections_all_views(args.recording, args.detector, args.end, args.every)
+    dets, cameras, layout = detections_all_views(
+        args.recording, args.detector, args.end, args.every, flip_test
+    )
     det_idx, coco_idx = coco_from(layout)
     print(
         f"detections: {len(dets)} frame sets, layout {layout}, {len(det_idx)} COCO joints compared "
@@ -282,6 +287,7 @@ def main() -> None:
                     "every": args.every,
                     "detector": args.detector,
                     "batch_frames": args.batch_frames,
+                    "flip_test": flip_test or None,
                     "rrd_images": "none",
                     "quiet": True,
                 },

@@ -5,10 +5,13 @@ hits with 4 alignment keypoints; weighted NMS keeps distinct persons; each
 person's rotated ROI comes from the hip centre and the full-body scale point;
 the landmark model (256×256 crop in [0, 1]) gives 39 landmarks (33 body + 2
 alignment + 4 unused), refined on its heatmaps, a pose flag, and 39 metric
-world landmarks. The next frame of the same camera crops on the ROI derived
-from the alignment landmarks 33/34; the detector runs again only when a
-tracked pose flag drops below ``min_tracking_score`` (the original pipeline's
-behaviour), or when fewer than ``max_people`` persons are tracked.
+world landmarks. With the flip test (``flip_test``, off by default; ours, not
+MediaPipe's) the landmark model also reads the crop mirrored left to right, and
+each body landmark is the mean of the two answers where they agree. The next
+frame of the same camera crops on the ROI derived from the alignment landmarks
+33/34; the detector runs again only when a tracked pose flag drops below
+``min_tracking_score`` (the original pipeline's behaviour), or when fewer than
+``max_people`` persons are tracked.
 
 Several people (``max_people`` > 1; MediaPipe Pose is a one-person pipeline,
 and its detector finds an image's dominant person): the people found so far
@@ -32,7 +35,14 @@ from ai_edge_litert.interpreter import Interpreter
 from mvhmr_logs.body.keypoints import get_layout
 from mvhmr_logs.detect.anchors import ssd_anchor_centers
 from mvhmr_logs.detect.base import Detector
-from mvhmr_logs.detect.decoding import RawLandmarks, decode_detections, decode_landmarks, weighted_nms
+from mvhmr_logs.detect.decoding import (
+    RawLandmarks,
+    decode_detections,
+    decode_landmarks,
+    flip_averaged,
+    unmirrored,
+    weighted_nms,
+)
 from mvhmr_logs.detect.models import model_paths
 from mvhmr_logs.detect.roi import (
     RotatedRect,
@@ -42,6 +52,7 @@ from mvhmr_logs.detect.roi import (
     letterbox,
     rect_from_alignment_points,
 )
+from mvhmr_logs.detect.selection import flip_permutation
 from mvhmr_logs.errors import ModelFileError
 from mvhmr_logs.types import CameraModel, FrameSet, PersonDetection
 
@@ -50,6 +61,12 @@ LANDMARK_SIZE = 256
 NUM_BODY_LANDMARKS = 33
 # The landmark model's first 33 outputs are in MediaPipe's PoseLandmark order: the ``blazepose33`` layout.
 BLAZEPOSE33_NAMES = tuple(get_layout("blazepose33").names)
+# Each of the landmark model's 39 outputs' left/right twin (the alignment and unused points are their own).
+MIRROR_TWIN = np.concatenate([flip_permutation(BLAZEPOSE33_NAMES), np.arange(NUM_BODY_LANDMARKS, 39)])
+# The flip test averages a landmark's two answers when they are this close (crop pixels of 256; their
+# median gap is about 1.5). Further apart, the two read the body differently (2.7 % of the shared
+# recording's crops, a side or a limb mixed up) and the mean would fall between the readings.
+FLIP_AGREE_CROP_PX = 10.0
 # A camera's track survives a gap of this many frame indices (a dropped frame), not a seek.
 MAX_TRACK_GAP = 3
 # Two detections with landmark boxes overlapping more than this are one person (tracks merge, hits repeat).
@@ -109,6 +126,9 @@ class BlazePoseDetector(Detector):
     ``refine_on_detect`` runs the landmark model a second time on the ROI of
     its own first answer after a detection (the detector's ROI is coarser than
     the tracked one; the original pipeline gets there one frame later).
+    ``flip_test`` runs it on each crop mirrored too and averages the answers
+    (twice the landmark model's time): on its own, the model's answer moves by
+    a median 4 px with the mirror, the crop's place or size.
     """
 
     name = "blazepose"
@@ -125,6 +145,7 @@ class BlazePoseDetector(Detector):
         min_tracking_score: float = 0.5,
         redetect_every: int | None = None,
         refine_on_detect: bool = True,
+        flip_test: bool = False,
         num_threads: int | None = None,
     ) -> None:
         super().__init__(max_people=max_people)
@@ -141,6 +162,7 @@ class BlazePoseDetector(Detector):
         # in every frame set, the detector being cheap beside the landmark model
         self.redetect_every = redetect_every if redetect_every is not None else (10 if max_people == 1 else 1)
         self.refine_on_detect = refine_on_detect
+        self.flip_test = flip_test
         self._state: dict[str, _CameraState] = {}
         self._next_id = 0
         self.detector_calls = 0
@@ -203,11 +225,17 @@ class BlazePoseDetector(Detector):
     def landmarks_in(self, image_rgb: np.ndarray, rect: RotatedRect) -> tuple[RawLandmarks, np.ndarray]:
         """Landmarks on one ROI: (raw crop-space landmarks, (39, 2) image pixels)."""
         patch = crop(image_rgb, rect, LANDMARK_SIZE)
+        raw = self._landmarks_on(patch)
+        if self.flip_test:
+            mirror = unmirrored(self._landmarks_on(patch[:, ::-1]), LANDMARK_SIZE, MIRROR_TWIN)
+            raw = flip_averaged(raw, mirror, NUM_BODY_LANDMARKS, FLIP_AGREE_CROP_PX)
+        return raw, apply_affine(crop_to_image_affine(rect, LANDMARK_SIZE), raw.xy)
+
+    def _landmarks_on(self, patch: np.ndarray) -> RawLandmarks:
         out = self._landmarker(patch.astype(np.float32) / 255.0)
         self.landmark_calls += 1
-        raw = decode_landmarks(out["Identity"], float(out["Identity_1"].reshape(-1)[0]),
-                               out["Identity_3"], out["Identity_4"])
-        return raw, apply_affine(crop_to_image_affine(rect, LANDMARK_SIZE), raw.xy)
+        return decode_landmarks(out["Identity"], float(out["Identity_1"].reshape(-1)[0]),
+                                out["Identity_3"], out["Identity_4"])
 
     # -- the per-view loop ----------------------------------------------------
 

@@ -150,3 +150,43 @@ def refine_from_heatmap(norm_xy: np.ndarray, heatmap: np.ndarray, kernel_size: i
             rows, cols = np.mgrid[r0:r1, c0:c1]
             out[index] = ((cols * conf).sum() / total / hm_w, (rows * conf).sum() / total / hm_h)
     return out
+
+
+def unmirrored(raw: RawLandmarks, input_size: int, twin: np.ndarray) -> RawLandmarks:
+    """Landmarks found on a crop mirrored left to right (``crop[:, ::-1]``), put back on the crop.
+
+    Crop pixel u of the mirrored crop shows what pixel ``input_size − 1 − u`` showed (crop pixels
+    as sampled by ``roi.crop``), so x → ``input_size − 1 − x``; each landmark takes its
+    left/right twin's place (``twin`` (39,): index of each landmark's mirror, itself when
+    unpaired); world x (the crop's right) changes sign.
+    """
+    xy = raw.xy[twin].copy()
+    xy[:, 0] = (input_size - 1) - xy[:, 0]
+    world = raw.world_m[twin].copy()
+    world[:, 0] = -world[:, 0]
+    return RawLandmarks(xy, raw.visibility[twin].copy(), raw.presence[twin].copy(), world, raw.pose_flag)
+
+
+def flip_averaged(raw: RawLandmarks, mirror: RawLandmarks, count: int, agree_px: float) -> RawLandmarks:
+    """The flip test: ``raw``'s first ``count`` landmarks averaged with the unmirrored answer
+    ``mirror``'s (``unmirrored``) where the two lie within ``agree_px`` crop pixels of each other.
+
+    Where they lie further apart the two passes read the body differently (a side mixed up, a
+    limb taken for another), and their mean would sit between two readings: ``raw``'s stays.
+    The other landmarks (BlazePose's alignment points, which place the next frame's crop) and
+    the pose flag are ``raw``'s.
+    """
+    agree = np.zeros(len(raw.xy), bool)
+    agree[:count] = np.linalg.norm(raw.xy[:count] - mirror.xy[:count], axis=1) <= agree_px
+
+    def mean(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        shape = (-1,) + (1,) * (a.ndim - 1)
+        return np.where(agree.reshape(shape), 0.5 * (a + b), a)
+
+    return RawLandmarks(
+        xy=mean(raw.xy, mirror.xy),
+        visibility=mean(raw.visibility, mirror.visibility),
+        presence=mean(raw.presence, mirror.presence),
+        world_m=mean(raw.world_m, mirror.world_m),
+        pose_flag=raw.pose_flag,
+    )

@@ -59,6 +59,7 @@ class ProcessOptions:
     detector_weights: Path | None = None
     models_dir: Path | None = None
     max_people: int = 1
+    flip_test: bool = False  # BlazePose also reads each crop mirrored (detect/blazepose.py)
     subject_height_m: float | None = None  # self-calibrated: the rig's scale from the (median) height
     body_model: str = "anny"
     smpl_model: Path | None = None
@@ -89,6 +90,8 @@ class ProcessOptions:
         for name in ("every", "min_views", "batch_frames", "max_people", "workers", "rrd_every"):
             if int(getattr(self, name)) < 1:
                 raise ConfigError(f"--{name.replace('_', '-')} must be at least 1, got {getattr(self, name)}")
+        if self.flip_test and self.detector != "blazepose":
+            raise ConfigError(f"--flip-test is for BlazePose's landmarks, not --detector {self.detector}")
         if self.subject_height_m is not None and not 0.5 <= self.subject_height_m <= 2.5:
             raise ConfigError(f"--subject-height is in metres (0.5 to 2.5), got {self.subject_height_m}")
         if self.steps is not None and self.steps < 0:
