@@ -104,7 +104,7 @@ def process_cmd(
     ),
     flip_test: bool = typer.Option(
         None, "--flip-test/--no-flip-test",
-        help="BlazePose also reads each crop mirrored and averages the answers (2x its time; default off).",
+        help="BlazePose reads each crop mirrored too and averages (2x its time; default: with one person).",
     ),
     body_model: str = typer.Option(None, "--body-model", help="anny (default) | smpl."),
     smpl_model: str = typer.Option(None, "--smpl-model", help="Your SMPL model file."),

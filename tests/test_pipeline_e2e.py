@@ -194,10 +194,13 @@ def test_config_file_and_flags(tmp_path) -> None:
     cfg.write_text('[process]\nsteps = 5\nbatch-frames = 3\ncameras = "cam01,cam02"\nrrd_images = "none"\n')
     opts = load_options(tmp_path / "x.mcap", {"steps": 7, "every": None}, cfg)
     assert opts.steps == 7 and opts.batch_frames == 3 and opts.cameras == ("cam01", "cam02")
-    assert opts.rrd_images == "none" and opts.every == 1 and not opts.flip_test
-    cfg.write_text("flip-test = true\n")
-    assert load_options(tmp_path / "x.mcap", {}, cfg).flip_test
-    assert not load_options(tmp_path / "x.mcap", {"flip_test": False}, cfg).flip_test
+    assert opts.rrd_images == "none" and opts.every == 1
+    # BlazePose's flip test: by default with one person, not with several, nor with other detectors
+    assert opts.uses_flip_test() and not load_options(tmp_path / "x.mcap", {"max_people": 2}).uses_flip_test()
+    assert not load_options(tmp_path / "x.mcap", {"detector": "log"}).uses_flip_test()
+    cfg.write_text("flip-test = true\nmax-people = 2\n")
+    assert load_options(tmp_path / "x.mcap", {}, cfg).uses_flip_test()
+    assert not load_options(tmp_path / "x.mcap", {"flip_test": False}, cfg).uses_flip_test()
     with pytest.raises(ConfigError, match="--flip-test is for BlazePose's landmarks, not --detector log"):
         load_options(tmp_path / "x.mcap", {"detector": "log"}, cfg)
 

@@ -21,7 +21,7 @@ their DLT lands inside the head, where no body surface is; triangulation
 reproduces such biases in an unseen view, a body model cannot.
 
     python tools/heldout_camera.py ../shared/data/pose2sim_single_foxglove.mcap --out heldout/ [--steps N]
-        [--held cam03,cam04] [--smooth-hz 6] [--config FILE.toml] [--flip-test]
+        [--held cam03,cam04] [--smooth-hz 6] [--config FILE.toml] [--[no-]flip-test]
 
 ``--config`` runs every held-out ``process`` with that settings file (as ``process --config``: ``[tta]``
 and ``[tta.weights]`` included), to score a setting against the same DLT baseline.
@@ -249,11 +249,15 @@ def main() -> None:
         help="also score the tracks after `mvhmr-logs smooth` at this cut-off",
     )
     parser.add_argument("--config", type=Path, default=None, help="settings file for each process run")
-    parser.add_argument("--flip-test", action="store_true", help="as process --flip-test")
+    parser.add_argument(
+        "--flip-test", action=argparse.BooleanOptionalAction, default=None, help="as process's (default: its)"
+    )
     args = parser.parse_args()
 
     # the held-out camera's detections are made as the runs make theirs
-    flip_test = args.flip_test or load_options(args.recording, {}, args.config).flip_test
+    flip_test = load_options(
+        args.recording, {"detector": args.detector, "flip_test": args.flip_test}, args.config
+    ).uses_flip_test()
     t0 = time.perf_counter()
     dets, cameras, layout = detections_all_views(
         args.recording, args.detector, args.end, args.every, flip_test
@@ -287,7 +291,7 @@ def main() -> None:
                     "every": args.every,
                     "detector": args.detector,
                     "batch_frames": args.batch_frames,
-                    "flip_test": flip_test or None,
+                    "flip_test": flip_test,
                     "rrd_images": "none",
                     "quiet": True,
                 },

@@ -59,7 +59,7 @@ class ProcessOptions:
     detector_weights: Path | None = None
     models_dir: Path | None = None
     max_people: int = 1
-    flip_test: bool = False  # BlazePose also reads each crop mirrored (detect/blazepose.py)
+    flip_test: bool | None = None  # BlazePose also reads each crop mirrored; None: with one person
     subject_height_m: float | None = None  # self-calibrated: the rig's scale from the (median) height
     body_model: str = "anny"
     smpl_model: Path | None = None
@@ -96,6 +96,15 @@ class ProcessOptions:
             raise ConfigError(f"--subject-height is in metres (0.5 to 2.5), got {self.subject_height_m}")
         if self.steps is not None and self.steps < 0:
             raise ConfigError(f"--steps must be >= 0, got {self.steps}")
+
+    def uses_flip_test(self) -> bool:
+        """Whether BlazePose runs its flip test (``detect/blazepose.py``): as set, else (None) when it
+        tracks one person. Measured 2026-12-21 (README): with one person it brings the held-out
+        cameras' tracks closer than DLT and `mvhmr-logs demo`'s PA-MPJPE down; with two, the
+        two-person demos' joints 1-3 mm further from the truth in most frames."""
+        if self.flip_test is not None:
+            return self.flip_test
+        return self.detector == "blazepose" and self.max_people == 1
 
     def in_rrd(self, frame_index: int) -> bool:
         """Whether run.rrd shows this frame set: every ``rrd_every``-th of those the run keeps
