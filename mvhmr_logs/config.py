@@ -144,6 +144,8 @@ BLAZEPOSE_FIT_TTA: TTAConfig = dataclasses.replace(
     ),
 )
 BLAZEPOSE_FIT_TTA_NOTES = """
+(Every real-detector figure in these notes was measured without BlazePose's flip test, which is on by default
+for one person since 2026-12-21: detect/blazepose.py, README.)
 Tuned on mvhmr_logs.eval.synthetic scenes (8 scenes, 4 views, blazepose33 2D, EstimatorNoise x1.5,
 both modes), then checked on the shared real recording. blazepose-fit optimises explicit body
 parameters (its own state), not a learned token, so the paper's CameraHMR column does not carry over:

@@ -42,6 +42,23 @@ the unnormalised DLT that Pose2Sim uses gives 13.32, 6.57, 15.40, 8.50, a pixel 
 13.13, 6.58, 15.38, 8.98, the baseline now 13.26, 6.57, 15.46, 8.35 (one-off script, 2026-12-20). Every figure
 below this paragraph and before 2026-12-20 is against the old baseline.
 
+Measured 2026-12-21 with BlazePose's flip test, the default for one person since that day (``process
+--flip-test``, detect/blazepose.py; the held-out camera's detections are made with it too, so the DLT
+baseline moves with it; AMD EPYC, 2 cores), median px, tracks / DLT, gap [95 % interval]: cam01 12.28 /
+12.31, -0.03 [-0.55, +0.39]; cam02 6.72 / 7.21, -0.49 [-0.68, +0.03]; cam03 14.65 / 14.96, -0.32 [-0.73,
++0.61]; cam04 7.91 / 8.12, -0.21 [-0.66, +0.62] (mean gap -0.26 px); body joints 12.09 / 12.02, 6.33 /
+6.94, 14.91 / 14.81, 6.39 / 6.76 (-0.20 px); a track row for every frame set; the same to 0.01 px with
+``--batch-frames 16``. Smoothed at 6 Hz: 12.40, 6.72, 14.68, 7.73 (-0.27 px). Every 2nd frame set
+(``--every 2``, 50 frame sets): -0.31 / -0.32 / +0.12 / -0.26 (mean -0.19; body joints -0.14 / -0.62 /
++0.58 / -0.72), and without the flip test -0.34 / +0.13 / +0.15 / -0.04 (-0.03; body joints -0.11 / +0.04
+/ +0.80 / -0.63). The detections themselves agree better across cameras with it: DLT of three cameras
+predicts the fourth's at 12.31, 7.21, 14.96, 8.12 px (mean 10.65) against 13.26, 6.57, 15.46, 8.35
+(10.91). Averaging every landmark's two answers, however far apart (a one-off patch, before the 10 crop px
+agreement test): -> 12.70 / 12.45, 7.18 / 7.57, 14.79 / 15.14, 8.31 / 8.15 (+0.25 / -0.39 / -0.34 /
++0.16, mean -0.08). Putting the mirrored answer's x back as 255.5 - x instead of 255 - x (the two answers
+then agree on average, but that is not the crop's mirror) made the DLT of three cameras worse (mean 11.12
+px), 256 - x worse still (11.39). Every figure below this paragraph is without the flip test.
+
 Measured 2026-12-20 with that day's defaults (landmark_ridge 1e-5, virtual_orient 30; AMD EPYC,
 2 cores), median px, tracks / DLT, gap [95 % interval]: cam01 13.13 / 13.26, -0.14 [-0.81, +0.76];
 cam02 6.56 / 6.57, -0.01 [-0.47, +0.36]; cam03 15.53 / 15.46, +0.07 [-0.37, +0.59]; cam04 8.50 /
