@@ -608,7 +608,7 @@ def _build_stages(
         weights=options.detector_weights,
         max_people=options.max_people,
         recording=options.input,
-        **({"flip_test": True} if options.uses_flip_test() else {}),
+        flip_test=options.uses_flip_test(),
     )
     paths = {"checkpoint": options.checkpoint} if options.checkpoint is not None else {}
     backbone = make_backbone(options.backbone, body, device=device, **paths)

@@ -214,7 +214,7 @@ def detections_all_views(
 ) -> tuple[dict, dict, str]:
     """frame_index → camera → (K, 3) subject keypoints; the cameras; the layout."""
     rec = open_recording(path, IngestOptions(end_s=end_s, every=every))
-    detector = make_detector(detector_name, recording=path, **({"flip_test": True} if flip_test else {}))
+    detector = make_detector(detector_name, recording=path, flip_test=flip_test)
     selector = None
     out: dict[int, dict[str, np.ndarray]] = {}
     layout = ""

@@ -25,6 +25,7 @@ def make_detector(
     weights: str | Path | None = None,
     max_people: int = 1,
     recording: Any = None,
+    flip_test: bool = False,
     **options: Any,
 ) -> Detector:
     """The detector called ``name``.
@@ -32,14 +33,17 @@ def make_detector(
     ``models_dir`` holds pre-provisioned BlazePose files (else the user
     cache, fetched on first use); ``weights`` is SynthPose's checkpoint folder;
     ``recording`` is the MCAP path (or an opened recording) the ``log``
-    detector reads keypoints from. Extra ``options`` go to the detector class.
+    detector reads keypoints from; ``flip_test`` is BlazePose's (``BlazePoseDetector``). Extra
+    ``options`` go to the detector class.
     """
     if max_people < 1:
         raise ConfigError(f"--max-people must be at least 1, got {max_people}")
+    if flip_test and name != "blazepose":
+        raise ConfigError(f"--flip-test is for BlazePose's landmarks, not --detector {name}")
     if name == "blazepose":
         from mvhmr_logs.detect.blazepose import BlazePoseDetector
 
-        return BlazePoseDetector(models_dir, max_people=max_people, **options)
+        return BlazePoseDetector(models_dir, max_people=max_people, flip_test=flip_test, **options)
     if name == "synthpose":
         if weights is None:
             raise ConfigError("--detector synthpose needs --detector-weights DIR (a local VitPose folder)")
