@@ -50,6 +50,7 @@ MIN_CONFIDENT_KEYPOINTS = 6  # a view "sees" the subject with at least this many
 
 LANDMARKS_FILE = "landmarks.json"  # the run's landmark self-calibration, reused on resume
 RIG_FILE = "rig.json"  # a self-calibrated run's recovered camera poses, reused on resume
+RIG_SKIPPED_KEY = "skipped"  # rig.json of a run whose poses could not be recovered: why
 LOCK_FILE = ".lock"  # held by the process that owns the run
 PEOPLE_KEY = "people"  # a chunk record's subject selector or people tracker state
 DETECTOR_KEY = "detector"  # a chunk record's detector tracking state (BlazePose's tracked crops)
@@ -111,6 +112,23 @@ class _Timer:
             self.stats.timings_s[stage] += time.perf_counter() - start
 
 
+def optional_stage(stage: str, warnings: list[str], say: Any, work: Any, *args: Any) -> Any:
+    """``work(*args)``, or None when it fails: an optional stage (landmark calibration, rig recovery,
+    stitching) never ends a run. The failure becomes one line in ``warnings`` (run.json) and on the
+    console, and the run goes on with the plain path. Setting errors (``ConfigError``) still end it."""
+    try:
+        return work(*args)
+    except ConfigError:
+        raise
+    except Exception as error:  # noqa: BLE001 - any failure of an optional stage is survivable
+        kind = type(error).__name__.lstrip("_")
+        reason = " ".join(str(error).split()) or kind
+        text = f"{stage} skipped ({kind}: {reason[:200]}); going on without it"
+        warnings.append(text)
+        say(f"warning: {text}")
+        return None
+
+
 def _sees_subject(det: Any) -> bool:
     if det is None:
         return False
@@ -157,6 +175,7 @@ class Pipeline:
         self._people_state: dict[str, Any] | None = None
         # the tracking segment (export/stitching.py) this process's tracker is in; first: ids are final
         self.segment: dict[str, Any] = {"start": 0, "first": True}
+        self._observers: dict[str, Any] = {}  # layout → ObservedJoints, made on first use
 
     def select(self, frameset: FrameSet, detections: Detections) -> dict[int, Detections]:
         """Person id → that person's detections (first in each view that sees them): subject selection
@@ -401,6 +420,9 @@ class Pipeline:
                     # only the views that see the person go on
                     per_camera = {c: (det.per_camera[c] if c in seen else ()) for c in det.per_camera}
                     usable.append(_Item(source, Detections(det.frame_index, per_camera), person_id))
+                    for c in fs.camera_names:
+                        if c not in seen:
+                            stats.drop_view(c, _unseen_reason(det.subject(c)))
             if not anyone:
                 stats.skip("no person detected")
             elif not usable:
@@ -422,8 +444,12 @@ class Pipeline:
                 estimates = self.backbone.estimate_batch(
                     [it.frameset for it in items], [it.detections for it in items]
                 )
+            estimates, dropped = _finite_estimates(items, estimates)
             with timer("tta"):
-                return [(items, self._fuse(items, estimates, config or self.tta_config))]
+                fused = [(items, self._fuse(items, estimates, config or self.tta_config))]
+            for camera, reason in dropped:
+                stats.drop_view(camera, reason)
+            return fused
         except InputError:
             if len(items) == 1:
                 raise
@@ -479,6 +505,7 @@ class Pipeline:
             go = roma.rotmat_to_rotvec(torch.as_tensor(result.global_orient[f], dtype=torch.float64)).numpy()
             bp = roma.rotmat_to_rotvec(torch.as_tensor(result.body_pose[f], dtype=torch.float64)).numpy()
             views = result.views_used(f)
+            observed = self._observed_joints(item.detections, views, result.joints3d.shape[1])
             rows.append(
                 BodyTrackRow(
                     frame_index=frame_index,
@@ -495,6 +522,7 @@ class Pipeline:
                     reprojection_error_px=result.mean_reprojection_error_px(f),
                     tta_steps=int(result.steps),
                     loss_final=float(result.loss_final[f]),
+                    joints_observed=observed,
                 )
             )
             losses = {name: result.traces[f, :, k] for k, name in enumerate(result.term_names)}
@@ -504,6 +532,23 @@ class Pipeline:
                 if result.view_mask[f, v]:
                     stats.add_view_error(cam, float(result.reprojection_error_px[f, v]))
         return rows, traces
+
+    def _observed_joints(self, detections: Detections, views: Sequence[str], num_joints: int) -> np.ndarray:
+        """``[num_joints]`` which of a row's ``joints3d`` the person's detections in ``views`` saw
+        (body/observed.py); none where the detector's layout is not the body model's."""
+        from mvhmr_logs.body.observed import ObservedJoints
+
+        seen = [p for c in views if (p := detections.subject(c)) is not None]
+        if not seen or seen[0].layout not in self.body_model.layouts():
+            return np.zeros(num_joints, dtype=bool)
+        layout = seen[0].layout
+        if layout not in self._observers:
+            self._observers[layout] = ObservedJoints(self.body_model, layout)
+        mask = self._observers[layout].mask(
+            [np.asarray(p.keypoints) for p in seen], self.tta_config.confidence_threshold
+        )
+        assert mask.shape == (num_joints,), "joints3d is the 17 COCO points, then the skeleton"
+        return mask
 
     def _visuals(
         self,
@@ -547,6 +592,39 @@ class Pipeline:
                 )
             )
         return out
+
+
+def _unseen_reason(person: Any) -> str:
+    """Why a fitted person's view takes no part: not detected there, or too little of them seen."""
+    if person is None:
+        return "person not detected in this view"
+    return f"fewer than {MIN_CONFIDENT_KEYPOINTS} keypoints with confidence {MIN_KEYPOINT_CONFIDENCE} or more"
+
+
+def _finite_estimates(
+    items: Sequence[_Item], estimates: Sequence[Sequence[Any]]
+) -> tuple[list[list[Any]], list[tuple[str, str]]]:
+    """Each item's single-view estimates without the non-finite ones (one bad view must not turn
+    the fused body to NaN), and (camera, reason) for every view of an item left without an estimate."""
+    kept: list[list[Any]] = []
+    dropped: list[tuple[str, str]] = []
+    for item, views in zip(items, estimates, strict=True):
+        good = [e for e in views if _finite_estimate(e)]
+        dropped += [(e.camera, "non-finite single-view estimate") for e in views if not _finite_estimate(e)]
+        with_estimate = {e.camera for e in views}
+        dropped += [
+            (c, "no single-view estimate (too few keypoints for the backbone)")
+            for c, persons in item.detections.per_camera.items()
+            if persons and c not in with_estimate
+        ]
+        kept.append(good)
+    return kept, dropped
+
+
+def _finite_estimate(estimate: Any) -> bool:
+    params = [getattr(estimate, name) for name in ("global_orient", "body_pose", "shape", "transl")]
+    state = [v for v in estimate.state.values() if isinstance(v, torch.Tensor | np.ndarray)]
+    return all(bool(np.isfinite(np.asarray(torch.as_tensor(v).detach().cpu())).all()) for v in params + state)
 
 
 def _caching_images(fs: FrameSet, cache: dict[str, np.ndarray]) -> FrameSet:
@@ -632,6 +710,7 @@ class _Run:
     stages: Pipeline | None
     tracks: TracksWriter
     rrd: RrdWriter
+    warnings: list[str] = dataclasses.field(default_factory=list)  # optional stages skipped, for run.json
 
     @property
     def out(self) -> Path:
@@ -766,7 +845,9 @@ def process_chunks(
     run = _open_run(options, owner=False)
     if run.mode == "self-calibrated":
         _rig(run, None, run.out / RIG_FILE, True, lambda text: None)
-    _landmarks(run.stages, options, run.ingest, None, run.out / LANDMARKS_FILE, True, lambda text: None)
+    _landmarks(
+        run.stages, options, run.ingest, None, run.out / LANDMARKS_FILE, True, lambda text: None, run.warnings
+    )
     reading = RunStats()
     timer = _Timer(reading)
     for n, chunk in enumerate(_planned_chunks(run.rec.iter_framesets(), plan, reading, timer)):
@@ -858,13 +939,15 @@ def _process_locked(options: ProcessOptions, progress: Any, t0: float) -> Proces
     if progress is not None:
         progress.start(total if isinstance(total, int) else None, done=totals.framesets_read)
 
-    landmarks = _landmarks(run.stages, options, run.ingest, total, out / LANDMARKS_FILE, bool(finished), say)
+    landmarks = _landmarks(
+        run.stages, options, run.ingest, total, out / LANDMARKS_FILE, bool(finished), say, run.warnings
+    )
     frame_order = rec.frame_indices()
     plan = plan_chunks(frame_order, options.batch_frames, finished)
     before = chunk_predecessors(frame_order, plan, finished)
 
     def status(state: str, stats: RunStats) -> dict[str, Any]:
-        extra = _extra(run.mode, run.device, rec, summary, tracks, resumed_after, landmarks)
+        extra = _extra(run.mode, run.device, rec, summary, tracks, resumed_after, landmarks, run.warnings)
         extra["rig"] = rig
         extra["workers"] = options.workers
         extra["rerun"].update(images=options.rrd_images, every=options.rrd_every)  # what run.rrd shows
@@ -908,7 +991,7 @@ def _process_locked(options: ProcessOptions, progress: Any, t0: float) -> Proces
         tracks.write_chunk(ChunkRecord(0, -1, -1, RunStats().to_json()), [], [])
     records = tracks.finished_chunks()
     tracks.finish(keep_parts=options.keep_parts)
-    _log_stitched_people(run, records)
+    optional_stage("run.rrd's stitched people", run.warnings, say, _log_stitched_people, run, records)
     run.rrd.finish(keep_parts=options.keep_parts)
     if progress is not None:
         progress.stop()
@@ -983,10 +1066,12 @@ def _landmarks(
     path: Path,
     resuming: bool,
     say: Any,
+    warnings: list[str],
 ) -> dict[str, Any] | None:
     """The run's landmark self-calibration (tta/landmarks.py), for run.json: computed from
     ``landmark_frames`` frame sets spread evenly over the run and saved to ``path``, or, when
-    resuming, the one saved there. None where the run does not calibrate."""
+    resuming, the one saved there. None where the run does not calibrate. A calibration that fails
+    is skipped with a line in ``warnings``: the run keeps the model's own keypoints."""
     from mvhmr_logs.tta.landmarks import POINT_SCOPES, LandmarkCalibration, apply_landmarks
 
     config = stages.tta_config
@@ -1008,9 +1093,21 @@ def _landmarks(
         say(f"landmark calibration: the one in {path} ({len(calibration.terms)} points)")
         return {**calibration.summary(), "source": str(path)}
     t0 = time.perf_counter()
-    framesets = _sample(options, ingest, total, config.landmark_frames)
-    calibration = stages.calibrate_landmarks(framesets, _Timer(RunStats()))
+    failed: list[str] = []
+    calibration = optional_stage(
+        "landmark calibration",
+        failed,
+        say,
+        lambda: stages.calibrate_landmarks(
+            _sample(options, ingest, total, config.landmark_frames), _Timer(RunStats())
+        ),
+    )
     seconds = time.perf_counter() - t0
+    warnings += failed
+    if failed:
+        path.unlink(missing_ok=True)
+        stages.restore_people(None)  # the run's own subject tracking starts afresh
+        return {"points": 0, "seconds": round(seconds, 2), "skipped": failed[0]}
     if calibration is None:
         path.unlink(missing_ok=True)  # an older run's file must not reach this run's workers or resumes
         say("landmark calibration: too few frame sets see the subject; keeping the model's keypoints")
@@ -1038,7 +1135,9 @@ def _sample(options: ProcessOptions, ingest: IngestOptions, total: Any, n: int) 
 def _rig(run: _Run, total: Any, path: Path, resuming: bool, say: Any) -> dict[str, Any]:
     """A self-calibrated run's camera poses (detect/rig.py), put to use everywhere the run has
     cameras: recovered from ``RIG_FRAMES`` frame sets spread over the run and saved to ``path``,
-    or, when resuming (or in a worker), the ones saved there. Returns what run.json reports."""
+    or, when resuming (or in a worker), the ones saved there. Where they cannot be recovered, the run
+    goes on calibration-free (``run.mode``), one warning says why and ``path`` records it, so that a
+    resume goes on the same way. Returns what run.json reports."""
     from mvhmr_logs.detect.rig import Rig
 
     t0 = time.perf_counter()
@@ -1048,11 +1147,25 @@ def _rig(run: _Run, total: Any, path: Path, resuming: bool, say: Any) -> dict[st
                 f"{path} is missing: the finished chunks in {run.out} were fitted on the poses it held; "
                 "pass --overwrite to start again"
             )
+        skipped = json.loads(path.read_text()).get(RIG_SKIPPED_KEY)
+        if skipped is not None:  # the finished chunks were fitted calibration-free
+            run.mode = "calibration-free"
+            return {RIG_SKIPPED_KEY: skipped, "source": str(path)}
         rig = Rig.load(path)
         say(f"self-calibration: the camera poses in {path} (reference {rig.reference})")
     else:
         assert run.stages is not None
-        rig = run.stages.recover_rig(_sample(run.options, run.ingest, total, RIG_FRAMES))
+        stages = run.stages
+        rig = optional_stage(
+            "self-calibration (camera poses from the person)",
+            run.warnings,
+            say,
+            lambda: stages.recover_rig(_sample(run.options, run.ingest, total, RIG_FRAMES)),
+        )
+        if rig is None:
+            path.write_text(json.dumps({RIG_SKIPPED_KEY: run.warnings[-1]}))
+            run.mode = "calibration-free"
+            return {RIG_SKIPPED_KEY: run.warnings[-1], "source": str(path)}
         rig.save(path)
         errors = ", ".join(f"{c} {e:.1f}" for c, e in sorted(rig.median_error_px.items()))
         say(
@@ -1076,13 +1189,14 @@ def _extra(
     tracks: TracksWriter,
     resumed_after: int | None,
     landmarks: dict[str, Any] | None,
+    warnings: Sequence[str],
 ) -> dict[str, Any]:
     return {
         "landmark_calibration": landmarks,
         "rerun": {"application_id": APPLICATION_ID, "recording_id": _recording_id(Path(rec.path))},
         "mode": mode,
         "device": device,
-        "warnings": list(rec.warnings),
+        "warnings": [*rec.warnings, *warnings],
         "non_finite": tracks.nan_report.summary(),
         "resumed_after_frame": resumed_after,
         "ingest": summary,

@@ -163,7 +163,9 @@ class BodyTrackRow:
 
     ``global_orient`` (3,) axis-angle, ``body_pose`` (J*3,) axis-angle,
     ``transl`` (3,) metres and ``joints3d`` (N, 3) metres, all in
-    ``frame_of_reference`` (``world`` or a camera name).
+    ``frame_of_reference`` (``world`` or a camera name). ``joints_observed`` (N,) bool: which of
+    ``joints3d`` the detections saw in a contributing view (body/observed.py); the others were
+    placed by the priors.
     """
 
     frame_index: int
@@ -180,3 +182,4 @@ class BodyTrackRow:
     reprojection_error_px: float
     tta_steps: int
     loss_final: float
+    joints_observed: np.ndarray

@@ -37,6 +37,7 @@ def _row(frame: int, rng: np.random.Generator, nan: bool = False) -> BodyTrackRo
         reprojection_error_px=3.5,
         tta_steps=10,
         loss_final=0.25,
+        joints_observed=np.arange(len(JOINTS)) % 3 != 0,
     )
 
 
@@ -84,7 +85,9 @@ def test_schema_file_matches_the_issue() -> None:
         "reprojection_error_px",
         "tta_steps",
         "loss_final",
+        "joints_observed",
     ]
+    assert schema.field("joints_observed").type == pa.list_(pa.field("item", pa.bool_(), False))
     assert schema.field("global_orient").type == pa.list_(pa.field("item", pa.float32(), False), 3)
     assert schema.field("joints3d").type.value_type == pa.list_(pa.field("item", pa.float32(), False), 3)
     assert schema.field("views").type.value_type == pa.string()
@@ -100,6 +103,9 @@ def test_written_file_has_exact_schema_and_metadata(tmp_path) -> None:
     assert set(meta) >= set(metadata_keys())
     assert meta["joint_names"] == list(JOINTS)
     assert table.num_rows == 6
+    observed = table.column("joints_observed").to_pylist()
+    assert all(len(o) == len(JOINTS) for o in observed)
+    assert observed[0] == (np.arange(len(JOINTS)) % 3 != 0).tolist()
     assert not (tmp_path / "tracks.parts").exists()
     traces = pq.read_table(tmp_path / "traces.parquet")
     assert traces.schema.names == ["frame_index", "person_id", "step", "kp", "total"]

@@ -55,6 +55,7 @@ def _table(frames: np.ndarray, noise: float, seed: int = 0):
                 reprojection_error_px=3.0,
                 tta_steps=200,
                 loss_final=1.0,
+                joints_observed=np.array([True, False]),
             )
         )
     table = rows_to_table(rows)

@@ -2,11 +2,15 @@
 
 Template method: ``detect`` checks the frame set once and calls the one
 abstract ``_detect_view`` per camera; implementations stay short. Confidence
-thresholds are applied downstream (TTA), never here.
+thresholds are applied downstream (TTA), never here; but a keypoint outside its
+image (a body cut by the image border: detectors still place the limbs they
+cannot see, often confidently) is not an observation, and its confidence is set
+to 0 here, for every detector.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from abc import ABC, abstractmethod
 from collections.abc import Mapping
 from typing import Any
@@ -40,7 +44,9 @@ class Detector(ABC):
                 )
             camera = frameset.cameras.get(camera_name)
             persons = self._detect_view(camera_name, image, camera, frameset)
-            per_camera[camera_name] = tuple(persons[: self.max_people])
+            height, width = image.shape[:2]
+            kept = persons[: self.max_people]
+            per_camera[camera_name] = tuple(inside_image(p, width, height) for p in kept)
         return Detections(frame_index=frameset.frame_index, per_camera=per_camera)
 
     @abstractmethod
@@ -61,3 +67,16 @@ class Detector(ABC):
         """Go on from ``state`` (what ``state`` gave after the last frame set a run finished), so a
         resumed run detects as an uninterrupted one; None: forget the tracking state."""
         self.reset()
+
+
+def inside_image(person: PersonDetection, width: int, height: int) -> PersonDetection:
+    """``person`` with confidence 0 for the keypoints outside the ``width`` x ``height`` image
+    (pixel centres at 0 .. size - 1); the same object when every keypoint is inside."""
+    kp = np.asarray(person.keypoints, dtype=np.float64)
+    x, y = kp[:, 0], kp[:, 1]
+    outside = ~((x >= 0) & (x <= width - 1) & (y >= 0) & (y <= height - 1))
+    if not bool((outside & (np.nan_to_num(kp[:, 2]) > 0)).any()):
+        return person
+    kp = kp.copy()
+    kp[outside, 2] = 0.0
+    return dataclasses.replace(person, keypoints=kp)

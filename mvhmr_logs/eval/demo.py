@@ -183,7 +183,7 @@ def write_demo_recording(
                 writer.write_calibration(cam, t_ns)
                 writer.write_image(name, image, t_ns, fmt="jpeg", quality=jpeg_quality)
             for k, (motion, person) in enumerate(zip(motions, posed, strict=True)):
-                frame = _truth_frame(i, t_ns, motion[i], person[i][0])
+                frame = truth_frame(i, t_ns, motion[i], person[i][0])
                 (truth["frames"] if k == 0 else truth["other_people"][k - 1]).append(frame)
         writer.write_attachment(
             GROUND_TRUTH_ATTACHMENT, json.dumps(truth).encode(), "application/json", T0_NS
@@ -206,7 +206,7 @@ def write_demo_recording(
     return DemoRecording(path, cameras, truth, time.perf_counter() - t_start)
 
 
-def _truth_frame(index: int, t_ns: int, params: dict[str, np.ndarray], joints: np.ndarray) -> dict:
+def truth_frame(index: int, t_ns: int, params: dict[str, np.ndarray], joints: np.ndarray) -> dict:
     return {
         "frame_index": index,
         "timestamp_ns": t_ns,

@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 import pyarrow as pa
+import pyarrow.parquet as pq
 
 from mvhmr_logs import __version__
 from mvhmr_logs.errors import ConfigError
@@ -129,6 +130,7 @@ def rows_to_table(rows: Sequence[BodyTrackRow], report: NanReport | None = None)
         "reprojection_error_px": [float(r.reprojection_error_px) for r in kept],
         "tta_steps": [int(r.tta_steps) for r in kept],
         "loss_final": [float(r.loss_final) for r in kept],
+        "joints_observed": [np.asarray(r.joints_observed, dtype=bool).reshape(-1).tolist() for r in kept],
     }
     return pa.table(
         {name: pa.array(columns[name], type=schema.field(name).type) for name in schema.names}, schema=schema
@@ -198,6 +200,13 @@ class TracksWriter:
         if stored is not None and stored.get("config") != self.tracks.metadata["config"]:
             raise ConfigError(
                 f"{self.tracks.parts_dir} holds an interrupted run with a different configuration; "
+                "pass --overwrite to start again"
+            )
+        parts = self.tracks.part_paths()
+        if parts and pq.read_schema(parts[0]).names != tracks_schema().names:
+            raise ConfigError(
+                f"{self.tracks.parts_dir} holds an interrupted run of another mvhmr-logs version "
+                "(other columns); "
                 "pass --overwrite to start again"
             )
 

@@ -28,9 +28,14 @@ class RunStats:
     skipped: Counter = field(default_factory=Counter)
     timings_s: Counter = field(default_factory=Counter)
     view_errors_px: dict[str, list[float]] = field(default_factory=dict)
+    # camera → reason → how many times a person's view there was left out of the fit
+    views_dropped: dict[str, Counter] = field(default_factory=dict)
 
     def skip(self, reason: str, n: int = 1) -> None:
         self.skipped[reason] += n
+
+    def drop_view(self, camera: str, reason: str, n: int = 1) -> None:
+        self.views_dropped.setdefault(camera, Counter())[reason] += n
 
     def add_view_error(self, camera: str, error_px: float) -> None:
         if np.isfinite(error_px):
@@ -44,6 +49,8 @@ class RunStats:
         self.timings_s.update(other.timings_s)
         for cam, errs in other.view_errors_px.items():
             self.view_errors_px.setdefault(cam, []).extend(errs)
+        for cam, reasons in other.views_dropped.items():
+            self.views_dropped.setdefault(cam, Counter()).update(reasons)
 
     def to_json(self) -> dict[str, Any]:
         return {
@@ -53,6 +60,7 @@ class RunStats:
             "skipped": dict(self.skipped),
             "timings_s": {k: round(v, 4) for k, v in self.timings_s.items()},
             "view_errors_px": self.view_errors_px,
+            "views_dropped": {c: dict(r) for c, r in sorted(self.views_dropped.items())},
         }
 
     @classmethod
@@ -64,6 +72,7 @@ class RunStats:
             skipped=Counter(data.get("skipped", {})),
             timings_s=Counter(data.get("timings_s", {})),
             view_errors_px={k: list(v) for k, v in data.get("view_errors_px", {}).items()},
+            views_dropped={k: Counter(v) for k, v in data.get("views_dropped", {}).items()},
         )
 
     def reprojection_summary(self) -> dict[str, dict[str, float]]:
@@ -109,6 +118,7 @@ def write_run_json(
         "timings_s": {k: round(v, 3) for k, v in sorted(stats.timings_s.items())},
         "seconds_per_frameset": round(total / stats.framesets_read, 4) if stats.framesets_read else None,
         "reprojection_error_px_per_view": stats.reprojection_summary(),
+        "views_dropped": {c: dict(r) for c, r in sorted(stats.views_dropped.items())},
         **(extra or {}),
     }
     tmp = Path(path).with_suffix(".json.tmp")

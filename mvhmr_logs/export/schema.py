@@ -25,6 +25,7 @@ _PRIMITIVES = {
     "float32": pa.float32(),
     "float64": pa.float64(),
     "string": pa.string(),
+    "bool": pa.bool_(),
 }
 
 

@@ -121,7 +121,9 @@ def _match(
             g_frame, g_stamp, g_joints = before[gid]
             if not 0 < frame - g_frame <= max_gap_frames:
                 continue
-            distance = float(np.nanmean(np.linalg.norm(joints - g_joints, axis=1)))
+            gaps = np.linalg.norm(joints - g_joints, axis=1)
+            seen = np.isfinite(gaps)
+            distance = float(gaps[seen].mean()) if seen.any() else np.inf
             if distance <= gate_m + speed_m_s * abs(stamp - g_stamp) * 1e-9:
                 cost[i, j] = distance
     finite = np.isfinite(cost)

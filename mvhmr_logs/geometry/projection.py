@@ -25,6 +25,10 @@ from mvhmr_logs.types import CameraModel
 DISTORTION_MODELS = ("none", "plumb_bob", "rational_polynomial", "equidistant")
 _N_COEFFS = {"plumb_bob": 5, "rational_polynomial": 12, "equidistant": 4}
 _MIN_DEPTH_M = 1e-6
+# Normalised radius (x/z, y/z) beyond which the polynomial lens models are extended linearly: far
+# outside any image they mean nothing, and a point near the camera plane would overflow float32
+# through r^6 (its loss, and the gradient of every view batched with it, would become NaN).
+_MAX_POLYNOMIAL_RADIUS = 3.0
 
 
 def _check_model(model: str) -> None:
@@ -51,21 +55,38 @@ def _coeffs(D: torch.Tensor | None, model: str, like: torch.Tensor) -> torch.Ten
 
 
 def distort_normalized(xy: torch.Tensor, D: torch.Tensor | None, model: str) -> torch.Tensor:
-    """Undistorted normalised image coordinates ``[..., N, 2]`` (x/z, y/z) → distorted ones."""
+    """Undistorted normalised image coordinates ``[..., N, 2]`` (x/z, y/z) → distorted ones.
+
+    plumb_bob / rational_polynomial: points beyond ``_MAX_POLYNOMIAL_RADIUS`` (72° off the axis) are
+    distorted as their image on that circle, pushed out radially by the same ratio, so that every
+    finite input gives a finite output."""
     _check_model(model)
     c = _coeffs(D, model, xy)
     if c is None:
         return xy
+    if model == "equidistant":
+        return _distort_equidistant(xy, c)
+    r2 = xy[..., 0] * xy[..., 0] + xy[..., 1] * xy[..., 1]
+    limit2 = _MAX_POLYNOMIAL_RADIUS**2
+    # exactly 1 inside the circle, so those points are distorted as by the plain polynomial, bit for bit
+    ratio = torch.where(r2 > limit2, torch.sqrt(limit2 / r2.clamp_min(limit2)), torch.ones_like(r2))
+    return _distort_polynomial(xy * ratio.unsqueeze(-1), c, model) / ratio.unsqueeze(-1)
+
+
+def _distort_equidistant(xy: torch.Tensor, c: torch.Tensor) -> torch.Tensor:
+    r2 = xy[..., 0] * xy[..., 0] + xy[..., 1] * xy[..., 1]
+    r = torch.sqrt(r2.clamp_min(1e-24))
+    theta = torch.atan(r)
+    t2 = theta * theta
+    theta_d = theta * (1 + t2 * (c[..., 0] + t2 * (c[..., 1] + t2 * (c[..., 2] + t2 * c[..., 3]))))
+    # theta_d / r -> 1 as r -> 0; the clamp above keeps the gradient finite at the centre
+    scale = torch.where(r2 > 1e-24, theta_d / r, torch.ones_like(r))
+    return xy * scale.unsqueeze(-1)
+
+
+def _distort_polynomial(xy: torch.Tensor, c: torch.Tensor, model: str) -> torch.Tensor:
     x, y = xy[..., 0], xy[..., 1]
     r2 = x * x + y * y
-    if model == "equidistant":
-        r = torch.sqrt(r2.clamp_min(1e-24))
-        theta = torch.atan(r)
-        t2 = theta * theta
-        theta_d = theta * (1 + t2 * (c[..., 0] + t2 * (c[..., 1] + t2 * (c[..., 2] + t2 * c[..., 3]))))
-        # theta_d / r -> 1 as r -> 0; the clamp above keeps the gradient finite at the centre
-        scale = torch.where(r2 > 1e-24, theta_d / r, torch.ones_like(r))
-        return xy * scale.unsqueeze(-1)
     k1, k2, p1, p2, k3 = (c[..., i] for i in range(5))
     radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
     if model == "rational_polynomial":

@@ -179,10 +179,12 @@ def calibrate_landmarks(
     V = torch.as_tensor(vertices, dtype=torch.float64)
     J = torch.as_tensor(joints, dtype=torch.float64)
     X = torch.as_tensor(targets, dtype=torch.float64)
+    # a frame whose fit failed (non-finite) teaches nothing
+    fitted = torch.isfinite(V).all(dim=(1, 2)) & torch.isfinite(J).all(dim=(1, 2))
     terms: dict[str, Term] = {}
     shifts: dict[str, float] = {}
     for k, name in enumerate(get_layout(layout).names):
-        ok = torch.isfinite(X[:, k]).all(-1)
+        ok = torch.isfinite(X[:, k]).all(-1) & fitted
         if int(ok.sum()) < MIN_FRAMES or (points is not None and name not in points):
             continue
         vids, jids, w0 = _support(reg, k, rest_v, rest_j, skin)
@@ -289,17 +291,34 @@ def _predicts_better(A: torch.Tensor, b: torch.Tensor, w0: torch.Tensor, ridge: 
 
 def _solve(A: torch.Tensor, b: torch.Tensor, w0: torch.Tensor, ridge: float) -> torch.Tensor:
     """``argmin_w sum_f |A_f w - b_f|² + ridge N |w - w0|²`` subject to ``sum(w) = 1``; ``A`` ``[N, 3, n]``,
-    ``b`` ``[N, 3]``; refitted once without the frames whose residual exceeds ``OUTLIER_FACTOR`` x median."""
-    keep = torch.ones(len(b), dtype=torch.bool)
+    ``b`` ``[N, 3]``; refitted once without the frames whose residual exceeds ``OUTLIER_FACTOR`` x median.
+
+    Frames with a non-finite value take no part. The normal equations are solved by pseudo-inverse, so a
+    degenerate system (no frame left, collinear supports, ``ridge`` 0) gives the minimum-norm answer,
+    and where even that has no finite step onto ``sum(w) = 1`` the original weights ``w0`` stay."""
+    keep = torch.isfinite(A).all(dim=(1, 2)) & torch.isfinite(b).all(dim=-1)
     one = torch.ones_like(w0)
     w = w0
     for _ in range(2):
+        if not bool(keep.any()):
+            return w
         Ak, bk = A[keep].reshape(-1, A.shape[-1]), b[keep].reshape(-1)
         mu = ridge * int(keep.sum())
         M = Ak.T @ Ak + mu * torch.eye(len(w0), dtype=A.dtype)
-        g = Ak.T @ bk + mu * w0
-        Mg, M1 = torch.linalg.solve(M, g), torch.linalg.solve(M, one)
-        w = Mg - (one @ Mg - 1.0) / (one @ M1) * M1  # the Lagrange step onto sum(w) = 1
+        Mg, M1 = _solve_symmetric(M, torch.stack([Ak.T @ bk + mu * w0, one], dim=1)).unbind(1)
+        step = one @ M1
+        if not bool(torch.isfinite(step)) or abs(float(step)) < 1e-12:
+            return w
+        w = Mg - (one @ Mg - 1.0) / step * M1  # the Lagrange step onto sum(w) = 1
         residual = torch.linalg.norm(A @ w - b, dim=-1)
-        keep = residual <= OUTLIER_FACTOR * residual.median()
+        keep = keep & (residual <= OUTLIER_FACTOR * residual[keep].median())
     return w
+
+
+def _solve_symmetric(M: torch.Tensor, rhs: torch.Tensor) -> torch.Tensor:
+    """``M⁻¹ rhs`` for a symmetric positive semi-definite ``M``; the minimum-norm least-squares answer
+    (pseudo-inverse) where ``M`` is singular."""
+    try:
+        return torch.linalg.solve(M, rhs)
+    except torch.linalg.LinAlgError:
+        return torch.linalg.pinv(M, hermitian=True) @ rhs
