@@ -16,7 +16,8 @@ no flags but ``-o``), and the table gives:
 - per camera the in-sample reprojection (median px of the fused body, run.json) and, where the run
   tracked one person and the rig has 4 cameras or more, the held-out-camera gap (tracks minus DLT
   of the other cameras, median px; ``tools/heldout_camera.py``, which runs ``process`` once per
-  camera left out);
+  camera left out): by default on the recordings without ground truth (the real ones), whose only
+  check it is (``--heldout-with-truth`` for all);
 - wall seconds per frame set, the run's warnings, and whether it ended in a traceback.
 
 The last line is one JSON object: ``{"recordings": [{"name", "framesets", "rows", "people",
@@ -51,6 +52,11 @@ def main() -> None:
     parser.add_argument("--corpus-dir", type=Path, default=Path("corpus"))
     parser.add_argument("--out", type=Path, default=Path("corpus_runs"))
     parser.add_argument("--no-heldout", action="store_true", help="skip the held-out-camera check")
+    parser.add_argument(
+        "--heldout-with-truth",
+        action="store_true",
+        help="run the held-out-camera check on recordings with ground truth too (default: only without)",
+    )
     parser.add_argument("--heldout-every", type=int, default=1, help="held-out check on every N-th frame set")
     args = parser.parse_args()
     recordings = list(args.recordings) or [
@@ -67,7 +73,8 @@ def main() -> None:
             from mvhmr_logs.body import load_body_model
 
             body = load_body_model(truth["body_model"])
-        result = run_one(path, args.out / path.stem, truth, body, not args.no_heldout, args.heldout_every)
+        heldout = not args.no_heldout and (truth is None or args.heldout_with_truth)
+        result = run_one(path, args.out / path.stem, truth, body, heldout, args.heldout_every)
         print(json.dumps(result), flush=True)
         results.append(result)
     print_table(results)
