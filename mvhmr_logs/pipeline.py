@@ -522,16 +522,20 @@ class Pipeline:
             people = detections[fs.frame_index]
             detected_by_view: dict[str, list[np.ndarray]] = {}
             fitted_by_view: dict[str, list[np.ndarray]] = {}
+            detected_ids: dict[str, list[int]] = {}
+            fitted_ids: dict[str, list[int]] = {}
             bodies = []
             for person_id, det in people.items():
                 for c in fs.camera_names:
                     if (p := det.subject(c)) is not None:
                         detected_by_view.setdefault(c, []).append(np.asarray(p.keypoints))
+                        detected_ids.setdefault(c, []).append(person_id)
                 if (fs.frame_index, person_id) in fused:
                     result, f = fused[fs.frame_index, person_id]
                     ref = result.frame_of_reference[f]
                     for c, uv in reproject_all(self.cameras, result.joints3d[f][:coco], ref).items():
                         fitted_by_view.setdefault(c, []).append(uv)
+                        fitted_ids.setdefault(c, []).append(person_id)
                     label = self.frame_label or ref
                     bodies.append(BodyVisual(person_id, label, result.joints3d[f], result.vertices[f]))
             detected = {c: np.stack(v) for c, v in detected_by_view.items()}
@@ -544,6 +548,9 @@ class Pipeline:
                     detected=detected,
                     fitted=fitted,
                     bodies=bodies,
+                    fitted_layout="coco17",  # joints3d's first 17 (TTAResult)
+                    detected_ids=detected_ids,
+                    fitted_ids=fitted_ids,
                 )
             )
         return out

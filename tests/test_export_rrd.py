@@ -6,8 +6,12 @@ import numpy as np
 import pytest
 import rerun as rr
 
+from mvhmr_logs.errors import MvhmrError
 from mvhmr_logs.export.rrd import (
     BODY_COLOR,
+    CURVE_DECADE_UNITS,
+    CURVE_ROOT,
+    CURVE_WIDTH,
     FITTED_COLOR,
     BodyVisual,
     FrameVisual,
@@ -15,6 +19,7 @@ from mvhmr_logs.export.rrd import (
     person_colors,
     rows_per_entity,
     thumbnail,
+    tint,
 )
 from mvhmr_logs.export.schema import coco17_names
 from mvhmr_logs.types import CameraModel
@@ -201,3 +206,103 @@ def test_people_get_colours_of_their_own_the_first_keeps_the_default() -> None:
     meshes = [person_colors(k)[0] for k in range(6)]
     assert len(set(meshes)) == 6  # the first six people all differ
     assert person_colors(7) == person_colors(2)  # then the palette repeats
+
+
+def _rows(path, entity: str, component: str | None = None) -> list[dict]:
+    """Every row logged to ``entity`` (temporal and static) that holds ``component`` (any when None)."""
+    out = []
+    for chunk in rr.chunk.RrdReader(path).store().stream().to_chunks():
+        if chunk.entity_path == entity:
+            out += [r for r in chunk.to_record_batch().to_pylist() if component is None or component in r]
+    return out
+
+
+def _views(item) -> list:
+    """The views of a blueprint container tree."""
+    if hasattr(item, "origin"):
+        return [item]
+    return [v for child in item.contents for v in _views(child)]
+
+
+def _rgba(color: tuple[int, ...], alpha: int = 255) -> int:
+    r, g, b = color[:3]
+    return (r << 24) | (g << 16) | (b << 8) | (color[3] if len(color) > 3 else alpha)
+
+
+def test_each_layout_draws_its_own_edges_and_each_person_their_colour(tmp_path) -> None:
+    """SMPL's joints3d names COCO's points first, then its own joints (``left_hip`` twice): the fitted
+    skeleton over the 17 COCO points must use COCO's edges at COCO's positions (it drew past the 17th
+    point once), and each person's 2D points take the colour of their 3D body."""
+    from mvhmr_logs.body.smpl import SMPL_JOINT_NAMES
+
+    joint_names = [*JOINTS, "pelvis", *SMPL_JOINT_NAMES[1:]]  # what pipeline._joint_names gives for SMPL
+    assert joint_names.index("left_hip") < 17 < len(joint_names) - 1 - joint_names[::-1].index("left_hip")
+    cams = {"cam01": _camera("cam01", 0.0)}
+    writer = RrdWriter(
+        tmp_path, cameras=cams, joint_names=joint_names, faces=None, images="none", recording_id="test-rec"
+    )
+    assert all(a < 17 and b < 17 for a, b in writer.edges) and len(writer.edges) == 16
+    writer.write_header()
+    writer.begin_chunk(0)
+    rng = np.random.default_rng(1)
+    det = np.concatenate([rng.uniform(0, 48, (2, 33, 2)), np.full((2, 33, 1), 0.5)], axis=2)
+    fitted = rng.uniform(0, 48, (2, 17, 2))
+    writer.log_frame(
+        FrameVisual(
+            frame_index=0,
+            timestamp_ns=1_700_000_000_000_000_000,
+            detected={"cam01": det},  # BlazePose's 33 points: detected points carry no edges
+            fitted={"cam01": fitted},
+            detected_ids={"cam01": [3, 0]},
+            fitted_ids={"cam01": [0, 3]},
+            bodies=[BodyVisual(p, "world", rng.normal(size=(len(joint_names), 3))) for p in (0, 3)],
+        )
+    )
+    with pytest.raises(MvhmrError, match="17 fitted points, but layout 'blazepose33' has 33"):
+        writer.log_frame(FrameVisual(1, 1_700_000_000_100_000_000, fitted={"cam01": fitted[0]},
+                                     fitted_layout="blazepose33"))
+    writer.end_chunk()
+    writer.finish()
+    (row,) = _rows(writer.path, "/cam01/image/keypoints/fitted_skeleton", "LineStrips2D:strips")
+    strips = np.asarray(row["LineStrips2D:strips"])
+    assert strips.shape == (2 * 16, 2, 2)
+    np.testing.assert_allclose(strips[0], fitted[0][list(writer.edges[0])])
+    assert row["LineStrips2D:colors"] == [_rgba(person_colors(0)[1])] * 16 + [_rgba(person_colors(3)[1])] * 16
+    (row,) = _rows(writer.path, "/cam01/image/keypoints/detected", "Points2D:colors")
+    alpha = int(55 + 200 * 0.5)
+    assert row["Points2D:colors"] == (
+        [_rgba(tint(person_colors(3)[1]), alpha)] * 33 + [_rgba(tint(person_colors(0)[1]), alpha)] * 33
+    )
+    (row,) = _rows(writer.path, "/cam01/image/keypoints/fitted", "Points2D:colors")
+    assert row["Points2D:colors"][17:] == [_rgba(person_colors(3)[1])] * 17
+    (row,) = _rows(writer.path, "/world/bodies/person_3/skeleton", "LineStrips3D:strips")
+    assert len(row["LineStrips3D:strips"]) == 16
+
+
+def test_per_step_losses_plot_on_the_frame_timeline(tmp_path) -> None:
+    """The frame under the cursor's loss curves: a 2D plot logged at that frame (x the step, y up with
+    log10 of the loss), shown by the default blueprint next to the time series."""
+    cams = {"cam01": _camera("cam01", 0.0)}
+    writer = RrdWriter(
+        tmp_path, cameras=cams, joint_names=JOINTS, faces=None, images="none", recording_id="test-rec"
+    )
+    writer.write_header()
+    writer.begin_chunk(0)
+    losses = {"total": np.array([10.0, 1.0, 0.1]), "kp": np.array([1e-2, 1e-3, 1e-4]), "ana": np.zeros(3)}
+    for f in (0, 1):
+        writer.log_losses(f, 1_700_000_000_000_000_000 + f, 1, {k: v * (f + 1) for k, v in losses.items()})
+    writer.end_chunk()
+    writer.finish()
+    rows = _rows(writer.path, f"/{CURVE_ROOT}/person_1/curves")
+    assert [r["frame"] for r in rows] == [0, 1]
+    first = rows[0]
+    assert first["LineStrips2D:labels"] == ["kp", "total"]  # sorted; the all-zero term left out
+    kp, total = (np.asarray(s) for s in first["LineStrips2D:strips"])
+    np.testing.assert_allclose(total[:, 0], [0.0, CURVE_WIDTH / 2, CURVE_WIDTH])
+    # one decade per CURVE_DECADE_UNITS, larger losses higher up (smaller y)
+    np.testing.assert_allclose(np.diff(total[:, 1]), [CURVE_DECADE_UNITS] * 2, rtol=1e-5)
+    assert np.all(kp[:, 1] > total[:, 1])
+    assert all("frame" not in r for r in _rows(writer.path, f"/{CURVE_ROOT}/person_1/axes"))  # static
+    views = _views(writer.blueprint().root_container)
+    (plot,) = [v for v in views if str(v.origin) == f"/{CURVE_ROOT}"]
+    assert type(plot).__name__ == "Spatial2DView"

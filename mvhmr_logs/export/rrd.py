@@ -15,7 +15,10 @@ Ours on top: ``/<cam>/image/keypoints/detected`` and ``.../fitted`` (2D, in that
 image plane, every person's), ``world/bodies/person_<id>/{mesh,joints,skeleton}``
 in the named frame of reference (``world``, or the camera frame in
 calibration-free runs), ``tta/loss/person_<id>/frame_<n>`` per-step loss curves
-on the ``tta_step`` timeline and ``tta/loss_final/person_<id>/<term>`` on ``frame``.
+on the ``tta_step`` timeline, ``tta/loss_final/person_<id>/<term>`` on ``frame``, and
+``tta/loss_curve/person_<id>`` the same per-step curves as a 2D plot on ``frame`` (the frame
+under the cursor's, in the default blueprint without switching timelines). Each person's 2D
+keypoints and fitted skeleton are drawn in the colour of that person's 3D body.
 ``--rrd-images thumb`` puts downscaled images (and the 2D overlays, scaled) in
 their own plane ``/<cam>/thumb``.
 
@@ -54,6 +57,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 from scipy.spatial.transform import Rotation
 
+from mvhmr_logs.body.keypoints import get_layout
 from mvhmr_logs.errors import MvhmrError
 from mvhmr_logs.export.chunked import part_name
 from mvhmr_logs.types import CameraModel
@@ -87,12 +91,50 @@ BODY_COLOR = (120, 180, 255)
 OTHER_PEOPLE_COLORS = ((255, 140, 90), (140, 220, 120), (220, 130, 230), (250, 210, 90), (120, 220, 220))
 
 
+def layout_edges(
+    names: Sequence[str], edges: Sequence[tuple[str, str]] = COCO_EDGES
+) -> list[tuple[int, int]]:
+    """The index pairs of ``edges`` among the points ``names`` (a layout's own order), each name at its
+    first position: a list that names a point twice (TTA's ``joints3d``: COCO's ``left_hip`` keypoint,
+    then SMPL's ``left_hip`` joint) draws the first one, and no edge points past the layout's end."""
+    index: dict[str, int] = {}
+    for i, name in enumerate(names):
+        index.setdefault(name, i)
+    return [(index[a], index[b]) for a, b in edges if a in index and b in index]
+
+
+def tint(color: tuple[int, int, int], amount: float = 0.5) -> tuple[int, int, int]:
+    """``color`` moved ``amount`` towards white (a person's detected keypoints: lighter than the fit)."""
+    return tuple(int(round(c + (255 - c) * amount)) for c in color)  # type: ignore[return-value]
+
+
 def person_colors(person_id: int) -> tuple[tuple[int, int, int], tuple[int, int, int]]:
     """(mesh colour, joints and skeleton colour) of ``person_id``'s 3D body, RGB 0-255."""
     if person_id == 0:
         return BODY_COLOR, FITTED_COLOR
     color = OTHER_PEOPLE_COLORS[(person_id - 1) % len(OTHER_PEOPLE_COLORS)]
     return color, color
+
+
+# The per-frame loss plot (log_losses): entity root, the log10 range shown, plot units per decade and
+# of the x axis (any steps), and the gap between people's plots.
+CURVE_ROOT = "tta/loss_curve"
+CURVE_DECADES = (-6, 3)
+CURVE_DECADE_UNITS = 30.0
+CURVE_WIDTH = 400.0
+CURVE_GAP = 60.0
+TERM_COLORS = (
+    (230, 90, 90), (90, 170, 250), (120, 220, 120), (250, 200, 80), (200, 120, 240), (80, 220, 210),
+    (250, 140, 60), (160, 160, 250), (240, 120, 180), (170, 210, 90), (110, 140, 200), (220, 180, 140),
+)
+
+
+def _term_color(term: str) -> tuple[int, int, int]:
+    """A loss term's colour in the per-frame plot: ``total`` white, the others by the term's name (the
+    same in every frame set and run)."""
+    if term == "total":
+        return (255, 255, 255)
+    return TERM_COLORS[sum(map(ord, term)) % len(TERM_COLORS)]
 
 
 MERGE_FRACTION = 0.25
@@ -124,8 +166,11 @@ class FrameVisual:
     """What one frame set shows. Keypoint arrays are pixels of the original image.
 
     ``detected[cam]`` (K, 3) x, y, confidence and ``fitted[cam]`` (N, 2) are one
-    person's, or (P, K, 3) and (P, N, 2) those of P people; ``images[cam]`` HxWx3
-    uint8 RGB (only used when images are logged).
+    person's, or (P, K, 3) and (P, N, 2) those of P people, whose person ids are
+    ``detected_ids[cam]`` / ``fitted_ids[cam]`` (default 0 .. P-1; they pick each
+    person's colour, as in 3D). ``fitted`` points are in layout ``fitted_layout``
+    (its own edges draw the fitted skeleton); ``images[cam]`` HxWx3 uint8 RGB
+    (only used when images are logged).
     """
 
     frame_index: int
@@ -134,6 +179,18 @@ class FrameVisual:
     detected: Mapping[str, np.ndarray] = field(default_factory=dict)
     fitted: Mapping[str, np.ndarray] = field(default_factory=dict)
     bodies: Sequence[BodyVisual] = ()
+    fitted_layout: str = "coco17"
+    detected_ids: Mapping[str, Sequence[int]] = field(default_factory=dict)
+    fitted_ids: Mapping[str, Sequence[int]] = field(default_factory=dict)
+
+
+def _ids(ids: Sequence[int] | None, count: int) -> list[int]:
+    """The person ids of ``count`` stacked people (default 0 .. count-1)."""
+    if ids is None:
+        return list(range(count))
+    if len(ids) != count:
+        raise MvhmrError(f"run.rrd: {len(ids)} person ids for {count} people's keypoints")
+    return [int(i) for i in ids]
 
 
 def thumb_scale(width: int, height: int) -> float:
@@ -204,8 +261,7 @@ class RrdWriter:
         self.reference_frame = reference_frame
         self.loss_terms = tuple(loss_terms)
         self.merge_while_writing = merge
-        index = {n: i for i, n in enumerate(self.joint_names)}
-        self.edges = [(index[a], index[b]) for a, b in COCO_EDGES if a in index and b in index]
+        self.edges = layout_edges(self.joint_names)  # of joints3d (the 3D skeleton)
         self._stream: rr.RecordingStream | None = None  # see _open
         self._rec: rr.RecordingStream | None = None  # the stream while a chunk's part is open
         # chunk parts in run.rrd; None until this writer has built run.rrd itself (a run.rrd left
@@ -214,6 +270,7 @@ class RrdWriter:
         self._unmerged: list[Path] = []  # parts this writer finished since its last merge
         self._tf_logged = False
         self._faces_logged: set[int] = set()
+        self._axes_logged: set[int] = set()
         if merge:  # the stitched people are rewritten whole by the run that finishes (write_people)
             (self.parts_dir / PEOPLE_PART).unlink(missing_ok=True)
 
@@ -259,10 +316,13 @@ class RrdWriter:
                 axes=rr.ViewCoordinates.RFU if self.reference_frame == "world" else rr.ViewCoordinates.RDF,
             ),
         )
-        # Plots follow the active timeline: per-step curves show on `tta_step`, finals on `frame`.
-        plots = rrb.Vertical(
-            rrb.TimeSeriesView(origin="/tta/loss_final", name="final TTA loss per frame (timeline frame)"),
-            rrb.TimeSeriesView(origin="/tta/loss", name="TTA loss per step (timeline tta_step)"),
+        # On the default `frame` timeline: the final losses over frames, and the per-step curves of the
+        # frame under the cursor (a 2D plot); all frames' per-step curves overlaid on `tta_step`.
+        plots = rrb.Horizontal(
+            rrb.Spatial2DView(origin=f"/{CURVE_ROOT}", name="TTA loss per step, this frame set (log10)"),
+            rrb.TimeSeriesView(origin="/tta/loss_final", name="final TTA loss per frame set"),
+            rrb.TimeSeriesView(origin="/tta/loss", name="TTA loss per step, every frame set (tta_step)"),
+            column_shares=[2, 1, 1],
         )
         return rrb.Blueprint(
             rrb.Horizontal(
@@ -342,6 +402,7 @@ class RrdWriter:
         self._part = self.parts_dir / part_name(first_frame, ".rrd")
         self._rec = self._open(self._part)
         self._faces_logged = set()
+        self._axes_logged = set()
 
     def end_chunk(self) -> None:
         """Finish the chunk's part; merge the new parts into run.rrd when the schedule says so."""
@@ -428,7 +489,7 @@ class RrdWriter:
             if self.images != "none" and image is not None:
                 self._log_image(root, image)
             for proot, _, pscale in self._planes(cam):
-                self._log_overlays(proot, pscale, visual.detected.get(cam), visual.fitted.get(cam))
+                self._log_overlays(proot, pscale, visual, cam)
         for body in visual.bodies:
             self._log_body(body)
 
@@ -468,6 +529,7 @@ class RrdWriter:
         part = self.parts_dir / PEOPLE_PART
         self._rec = self._open(part)
         self._faces_logged = set()
+        self._axes_logged = set()
         for frame_index, timestamp_ns, body, losses in people:
             self._set_time(frame_index, timestamp_ns)
             self._log_body(body)
@@ -488,23 +550,35 @@ class RrdWriter:
             self._rec.log(root, rr.EncodedImage(contents=jpeg.tobytes(), media_type="image/jpeg"))
 
     def _log_overlays(
-        self, root: str, scale: float, detected: np.ndarray | None, fitted: np.ndarray | None
+        self,
+        root: str,
+        scale: float,
+        visual: FrameVisual,
+        cam: str,
     ) -> None:
-        """Detected (x, y, conf) and fitted (x, y) keypoints, original-image pixels scaled by ``scale``;
-        one person's ((K, ·)) or several people's ((P, K, ·)), all people in one entity each.
+        """``cam``'s detected (x, y, conf) and fitted (x, y) keypoints, original-image pixels scaled by
+        ``scale``; one person's ((K, ·)) or several people's ((P, K, ·)), all people in one entity each,
+        each person in the colour of their 3D body (detected lighter, fitted with its skeleton).
 
         Explicit draw orders: with ties the viewer may paint the image over the overlays.
         """
         rec = self._rec
+        detected, fitted = visual.detected.get(cam), visual.fitted.get(cam)
         if detected is not None and len(detected):
-            det = np.asarray(detected, dtype=np.float64).reshape(-1, 3)
-            alpha = [int(55 + 200 * float(np.clip(c, 0, 1))) for c in np.nan_to_num(det[:, 2])]
+            people = np.asarray(detected, dtype=np.float64)
+            people = people[None] if people.ndim == 2 else people  # (P, K, 3)
+            ids = _ids(visual.detected_ids.get(cam), len(people))
+            colors = [
+                (*tint(person_colors(pid)[1]), int(55 + 200 * float(np.clip(c, 0, 1))))
+                for pid, person in zip(ids, people, strict=True)
+                for c in np.nan_to_num(person[:, 2])
+            ]
             rec.log(
                 f"{root}/keypoints/detected",
                 rr.Points2D(
-                    (det[:, :2] + 0.5) * scale - 0.5,
+                    (people[..., :2].reshape(-1, 2) + 0.5) * scale - 0.5,
                     radii=rr.Radius.ui_points(2.5),
-                    colors=[(*DETECTED_COLOR, a) for a in alpha],
+                    colors=colors,
                     draw_order=41.0,
                 ),
             )
@@ -513,19 +587,30 @@ class RrdWriter:
         if fitted is not None and len(fitted):
             people = np.asarray(fitted, dtype=np.float64)
             people = (people[None] if people.ndim == 2 else people)[..., :2]
+            names = self._layout_names(visual.fitted_layout)
+            if people.shape[1] != len(names):
+                raise MvhmrError(
+                    f"frame {visual.frame_index} camera {cam!r}: {people.shape[1]} fitted points, but "
+                    f"layout {visual.fitted_layout!r} has {len(names)}"
+                )
+            edges = layout_edges(names)
+            ids = _ids(visual.fitted_ids.get(cam), len(people))
             pts = (people + 0.5) * scale - 0.5  # (P, N, 2)
             rec.log(
                 f"{root}/keypoints/fitted",
                 rr.Points2D(
-                    pts.reshape(-1, 2), radii=rr.Radius.ui_points(3.0), colors=FITTED_COLOR, draw_order=42.0
+                    pts.reshape(-1, 2),
+                    radii=rr.Radius.ui_points(3.0),
+                    colors=[person_colors(pid)[1] for pid in ids for _ in range(pts.shape[1])],
+                    draw_order=42.0,
                 ),
             )
-            if self.edges:
+            if edges:
                 rec.log(
                     f"{root}/keypoints/fitted_skeleton",
                     rr.LineStrips2D(
-                        [person[[a, b]] for person in pts for a, b in self.edges],
-                        colors=FITTED_COLOR,
+                        [person[[a, b]] for person in pts for a, b in edges],
+                        colors=[person_colors(pid)[1] for pid in ids for _ in edges],
                         radii=rr.Radius.ui_points(1.5),
                         draw_order=40.0,
                     ),
@@ -533,6 +618,12 @@ class RrdWriter:
         else:
             rec.log(f"{root}/keypoints/fitted", rr.Clear(recursive=False))
             rec.log(f"{root}/keypoints/fitted_skeleton", rr.Clear(recursive=False))
+
+    def _layout_names(self, layout: str) -> tuple[str, ...]:
+        try:
+            return get_layout(layout).names
+        except KeyError as error:
+            raise MvhmrError(f"run.rrd: fitted keypoints in unknown layout {layout!r}") from error
 
     def log_losses(
         self, frame_index: int, timestamp_ns: int, person_id: int, losses: Mapping[str, np.ndarray]
@@ -558,3 +649,66 @@ class RrdWriter:
         self._set_time(frame_index, timestamp_ns)
         for t, v in zip(terms, values[-1], strict=True):
             rec.log(f"tta/loss_final/person_{person_id}/{t}", rr.Scalars(float(v)))
+        self._log_loss_curve(frame_index, person_id, terms, values)
+
+    def _log_loss_curve(
+        self, frame_index: int, person_id: int, terms: Sequence[str], values: np.ndarray
+    ) -> None:
+        """This frame set's per-step curves as a 2D plot on the ``frame`` timeline (``CURVE_ROOT``): x the
+        step, y log10 of each term (up is larger), clamped to ``CURVE_DECADES``; a term that is 0 at every
+        step is left out. So the curves of the frame under the cursor show without switching timelines;
+        each person's plot sits below the previous person's."""
+        rec = self._rec
+        base = f"{CURVE_ROOT}/person_{person_id}"
+        lo, hi = CURVE_DECADES
+        top = person_id * (CURVE_DECADE_UNITS * (hi - lo) + CURVE_GAP)
+
+        def y(v: np.ndarray) -> np.ndarray:
+            return top + CURVE_DECADE_UNITS * (hi - np.log10(np.clip(v, 10.0**lo, 10.0**hi)))
+
+        steps = values.shape[0]
+        x = CURVE_WIDTH * np.arange(steps) / max(steps - 1, 1)
+        shown = [k for k, t in enumerate(terms) if np.any(values[:, k] > 0)]
+        rec.log(
+            f"{base}/curves",
+            rr.LineStrips2D(
+                [np.c_[x, y(values[:, k])] for k in shown],
+                labels=[terms[k] for k in shown],
+                colors=[_term_color(terms[k]) for k in shown],
+                radii=rr.Radius.ui_points(1.5),
+                show_labels=True,
+            ),
+        )
+        rec.log(
+            f"{base}/title",
+            rr.Points2D(
+                [[0.0, top - 0.4 * CURVE_DECADE_UNITS]],
+                labels=[f"person {person_id}, frame set {frame_index}: TTA loss per step (log10)"],
+                radii=0.0,
+                show_labels=True,
+            ),
+        )
+        if person_id not in self._axes_logged:  # the axes once per part, static
+            decades = np.arange(lo, hi + 1)
+            ticks = y(10.0 ** decades.astype(np.float64))
+            rec.log(
+                f"{base}/axes",
+                rr.LineStrips2D(
+                    [[[0.0, y(10.0**hi)], [0.0, y(10.0**lo)], [CURVE_WIDTH, y(10.0**lo)]]]
+                    + [[[-4.0, t], [CURVE_WIDTH, t]] for t in ticks],
+                    colors=[(200, 200, 200)] + [(90, 90, 90)] * len(ticks),
+                    radii=rr.Radius.ui_points(0.5),
+                ),
+                static=True,
+            )
+            rec.log(
+                f"{base}/ticks",
+                rr.Points2D(
+                    np.c_[np.full(len(ticks), -6.0), ticks],
+                    labels=[f"1e{d}" for d in decades],
+                    radii=0.0,
+                    show_labels=True,
+                ),
+                static=True,
+            )
+            self._axes_logged.add(person_id)
