@@ -73,6 +73,10 @@ LAYOUTS: dict[str, tuple[str, ...]] = {
     "synthpose52": COCO17 + ANATOMICAL35,
 }
 
+# Layouts that join others end to end, and their parts in order: TTA weighs each part as its own
+# term (SynthPose's 17 joint keypoints by λ_kp, its 35 anatomical landmarks by λ_ana, as the paper).
+COMPOSITE_LAYOUTS: dict[str, tuple[str, ...]] = {"synthpose52": ("coco17", "anatomical35")}
+
 
 @dataclass(frozen=True)
 class KeypointLayout:

@@ -135,14 +135,25 @@ class TTABatch:
 def _split_layout(layout: str, body_model: BodyModel) -> list[tuple[str, int, int]]:
     """``(body layout, start, stop)`` slices of a detection layout the body model can regress.
 
-    A detection layout is either a body-model layout itself, or several joined
-    with ``+`` (e.g. ``openpose25+19+anatomical35``); the latter is split at the
-    longest known prefix, repeatedly.
+    A detection layout joined from others (``COMPOSITE_LAYOUTS``: ``synthpose52`` is ``coco17`` then
+    ``anatomical35``) is split into its parts when the body model has them all, so that each part is
+    its own group (keypoints under λ_kp, anatomical landmarks under λ_ana). Otherwise it is a
+    body-model layout itself, or several joined with ``+`` (e.g. ``openpose25+19+anatomical35``),
+    split at the longest known prefix, repeatedly.
     """
+    from mvhmr_logs.body.keypoints import COMPOSITE_LAYOUTS, get_layout  # noqa: PLC0415 (body is below tta)
+
     known = set(body_model.layouts())
+    parts = COMPOSITE_LAYOUTS.get(layout, ())
+    if parts and all(part in known for part in parts):
+        out, start = [], 0
+        for part in parts:
+            size = len(get_layout(part).names)
+            out.append((part, start, start + size))
+            start += size
+        return out
     if layout in known:
         return [(layout, 0, -1)]
-    from mvhmr_logs.body.keypoints import get_layout  # noqa: PLC0415 (body is below tta)
 
     parts = layout.split("+")
     out: list[tuple[str, int, int]] = []
