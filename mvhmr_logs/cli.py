@@ -91,6 +91,12 @@ def process_cmd(
     steps: int = typer.Option(None, "--steps", help="TTA steps (default: the backbone's table)."),
     backbone: str = typer.Option(None, "--backbone", help="blazepose-fit | hmr2 | camerahmr | tokenhmr."),
     checkpoint: str = typer.Option(None, "--checkpoint", help="Backbone checkpoint file (paper backbones)."),
+    component: str = typer.Option(
+        None, "--component", help="What TTA optimises: learned_token | query_token | decoder | params."
+    ),
+    preset: str = typer.Option(
+        None, "--preset", help="paper: the paper's own configuration (none of our additions; docs/method.md)."
+    ),
     detector: str = typer.Option(None, "--detector", help="blazepose (default) | synthpose | log."),
     detector_weights: str = typer.Option(None, "--detector-weights", help="SynthPose checkpoint folder."),
     models_dir: str = typer.Option(None, "--models-dir", help="Folder with the BlazePose model files."),
@@ -133,7 +139,8 @@ def process_cmd(
              "smpl_model": smpl_model, "device": device,
              "batch_frames": batch_frames, "rrd_images": rrd_images, "rrd_every": rrd_every,
              "overwrite": overwrite, "quiet": quiet, "workers": workers, "executor": executor,
-             "ray_address": ray_address, "worker_threads": worker_threads}
+             "ray_address": ray_address, "worker_threads": worker_threads,
+             "component": component, "preset": preset}
     options = load_options(recording, flags, config)
     progress = RichProgress(quiet=options.quiet)
     result = process(options, progress=progress)

@@ -15,6 +15,12 @@ from typing import Any
 
 from mvhmr_logs.errors import ConfigError
 
+# The optimisable components of the paper's component ablation (Sec. 3.4, tab:ablation_tta_component):
+# the learned SMPL token, the query token, the decoder's weights, the explicit body parameters.
+COMPONENTS = ("learned_token", "query_token", "decoder", "params")
+# Named starting points for a run's TTA settings (``--preset``); see ``preset_tta``.
+PRESETS = ("paper",)
+
 
 @dataclass(frozen=True)
 class LossWeights:
@@ -51,7 +57,7 @@ class TTAConfig:
     weights: LossWeights = field(default_factory=LossWeights)
     confidence_threshold: float = 0.9
     init_strategy: str = "weighted"  # weighted | averaged | tpose | none
-    component: str = "learned_token"  # learned_token | query_token | decoder | params
+    component: str = "learned_token"  # one of COMPONENTS: what the backbone optimises
     graph: str = "full"  # full | star
     virtual_components: str = "pose+orient+shape"  # pose | pose+orient | pose+orient+shape
     use_keypoints: bool = True
@@ -123,6 +129,61 @@ def tta_defaults(backbone: str) -> TTAConfig:
     if backbone not in table:
         raise ConfigError(f"no TTA defaults for backbone {backbone!r}; choose one of {', '.join(table)}")
     return table[backbone]
+
+
+def paper_tta(backbone: str) -> TTAConfig:
+    """The paper's own configuration for ``backbone`` (``--preset paper``): its column of the
+    supplementary's table (blazepose-fit, which the paper does not have, takes the CameraHMR column
+    the paper tuned first, on its only component, the explicit parameters), every addition of ours
+    off: no landmark calibration, no ``virtual_2d``, no ``view_outlier``, the virtual view tied to
+    the per-view bodies everywhere, the vertex terms over the full mesh; confidence 0.9, the full
+    consistency graph. (BlazePose's flip test, a detector setting, is off too: ProcessOptions.)"""
+    if backbone not in (*PAPER_TTA_DEFAULTS, "blazepose-fit"):
+        raise ConfigError(f"no paper configuration for backbone {backbone!r}")
+    column = PAPER_TTA_DEFAULTS.get(backbone, PAPER_TTA_DEFAULTS["camerahmr"])
+    return dataclasses.replace(
+        column,
+        component="params" if backbone == "blazepose-fit" else "learned_token",
+        confidence_threshold=0.9,
+        graph="full",
+        vertex_subset=0,
+        landmark_calibration=False,
+        view_outlier=0.0,
+        virtual_con_triangulated=1.0,
+        weights=dataclasses.replace(column.weights, virtual_2d=0.0),
+    )
+
+
+def preset_tta(backbone: str, preset: str | None) -> TTAConfig:
+    """The TTA settings a run starts from: ``tta_defaults(backbone)``, or a named preset's."""
+    if preset is None:
+        return tta_defaults(backbone)
+    if preset == "paper":
+        return paper_tta(backbone)
+    raise ConfigError(f"unknown --preset {preset!r}; choose one of {', '.join(PRESETS)}")
+
+
+def resolve_tta(
+    backbone: str,
+    table: Mapping[str, Any] | None = None,
+    *,
+    preset: str | None = None,
+    component: str | None = None,
+    steps: int | None = None,
+) -> TTAConfig:
+    """A run's TTA settings: the preset's (or the backbone's defaults) ← the TOML ``[tta]`` table ←
+    the ``--component`` and ``--steps`` flags. Raises ``ConfigError`` for an unknown component."""
+    config = preset_tta(backbone, preset).with_table(table or {})
+    if component is not None:
+        config = config.with_overrides(component=component)
+    if steps is not None:
+        config = config.with_overrides(steps=steps)
+    if config.component not in COMPONENTS:
+        raise ConfigError(
+            f"unknown optimisable component {config.component!r} ([tta] component / --component); "
+            f"choose one of {', '.join(COMPONENTS)}"
+        )
+    return config
 
 
 # Tuned on the synthetic benchmark by the TTA work; the reasons are in BLAZEPOSE_FIT_TTA_NOTES.

@@ -30,7 +30,7 @@ import torch
 from mvhmr_logs.backbones.base import Backbone
 from mvhmr_logs.body.base import BodyModel
 from mvhmr_logs.body.keypoints import get_layout
-from mvhmr_logs.config import TTAConfig, tta_defaults
+from mvhmr_logs.config import TTAConfig, resolve_tta
 from mvhmr_logs.detect.base import Detector
 from mvhmr_logs.errors import ConfigError, InputError
 from mvhmr_logs.export.chunked import ChunkRecord, FrameRangeReader, chunk_predecessors, plan_chunks
@@ -618,10 +618,10 @@ def _build_stages(
         flip_test=options.uses_flip_test(),
     )
     paths = {"checkpoint": options.checkpoint} if options.checkpoint is not None else {}
-    backbone = make_backbone(options.backbone, body, device=device, **paths)
-    tta = tta_defaults(options.backbone).with_table(options.tta)
-    if options.steps is not None:
-        tta = tta.with_overrides(steps=options.steps)
+    tta = resolve_tta(
+        options.backbone, options.tta, preset=options.preset, component=options.component, steps=options.steps
+    )
+    backbone = make_backbone(options.backbone, body, device=device, component=tta.component, **paths)
     return Pipeline(options, cameras, mode, device, body, detector, backbone, tta)
 
 
@@ -870,9 +870,12 @@ def _process_locked(options: ProcessOptions, progress: Any, t0: float) -> Proces
     plan = plan_chunks(frame_order, options.batch_frames, finished)
     before = chunk_predecessors(frame_order, plan, finished)
 
+    tta_settings = dataclasses.asdict(run.stages.tta_config)  # the TTA the run fits with (preset, table)
+
     def status(state: str, stats: RunStats) -> dict[str, Any]:
         extra = _extra(run.mode, run.device, rec, summary, tracks, resumed_after, landmarks)
         extra["rig"] = rig
+        extra["tta"] = tta_settings
         extra["workers"] = options.workers
         extra["rerun"].update(images=options.rrd_images, every=options.rrd_every)  # what run.rrd shows
         return write_run_json(

@@ -17,7 +17,7 @@ from mvhmr_logs.backbones.blazepose_fit import (
 )
 from mvhmr_logs.backbones.params import ExplicitParamsBackbone
 from mvhmr_logs.body.base import BodyModel
-from mvhmr_logs.errors import InputError
+from mvhmr_logs.errors import ConfigError, InputError
 from mvhmr_logs.geometry.projection import project_points
 from mvhmr_logs.geometry.rotations import axis_angle_to_rotmat
 from mvhmr_logs.types import CameraModel, Detections, FrameSet, PersonDetection
@@ -119,7 +119,7 @@ def backbone(anny_body: BodyModel) -> BlazePoseFitBackbone:
 def test_is_an_explicit_params_backbone(backbone: BlazePoseFitBackbone) -> None:
     assert isinstance(backbone, ExplicitParamsBackbone)
     assert backbone.name == "blazepose-fit" and backbone.components == ("params",)
-    with pytest.raises(ValueError, match="cannot optimise"):
+    with pytest.raises(ConfigError, match="blazepose-fit cannot optimise component 'learned_token'"):
         BlazePoseFitBackbone(backbone.body_model, component="learned_token")
 
 

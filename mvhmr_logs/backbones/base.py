@@ -16,9 +16,25 @@ from dataclasses import dataclass
 import torch
 
 from mvhmr_logs.body.base import BodyModel
+from mvhmr_logs.config import COMPONENTS
+from mvhmr_logs.errors import ConfigError
 from mvhmr_logs.types import Detections, FrameSet, ViewEstimate
 
-COMPONENTS = ("learned_token", "query_token", "decoder", "params")
+__all__ = ["COMPONENTS", "Backbone", "DecodedBody", "check_component"]
+
+def check_component(backbone: str, supported: tuple[str, ...], component: str) -> None:
+    """A one-line ``ConfigError`` when ``component`` is not one of ``COMPONENTS`` or ``backbone`` lacks it
+    (the paper's component ablation: ``[tta] component`` / ``--component``)."""
+    if component not in COMPONENTS:
+        raise ConfigError(
+            f"unknown optimisable component {component!r} ([tta] component / --component); "
+            f"choose one of {', '.join(COMPONENTS)}"
+        )
+    if component not in supported:
+        raise ConfigError(
+            f"--backbone {backbone} cannot optimise component {component!r} ([tta] component / "
+            f"--component); it can: {', '.join(supported)}"
+        )
 
 
 @dataclass
@@ -44,8 +60,7 @@ class Backbone(ABC):
     def __init__(self, body_model: BodyModel, component: str | None = None) -> None:
         self.body_model = body_model
         self.component = component or self.components[0]
-        if self.component not in self.components:
-            raise ValueError(f"{self.name} cannot optimise {self.component!r}; choose from {self.components}")
+        check_component(self.name, self.components, self.component)
 
     @abstractmethod
     def estimate(self, frameset: FrameSet, detections: Detections) -> list[ViewEstimate]:

@@ -75,6 +75,8 @@ def make_backbone(
     needed only for a checkpoint saved without the mean-parameter buffers.
     ``focal_source="camera"`` makes CameraHMR use each camera's calibrated focal
     instead of its FoV estimate (the others have a fixed focal convention).
+    ``component`` (one of ``config.COMPONENTS``; None: the backbone's first) is what TTA optimises;
+    one the backbone lacks is a one-line ``ConfigError``.
     """
     if name == "blazepose-fit":
         if body_model is None:
@@ -84,6 +86,11 @@ def make_backbone(
         return BlazePoseFitBackbone(body_model, component=component, device=str(device))
     if name not in CHECKPOINT_HINT:
         raise ConfigError(f"unknown backbone {name!r}; choose one of {', '.join(BACKBONES)}")
+    if component is not None:  # before any file is read
+        from mvhmr_logs.backbones.base import check_component
+        from mvhmr_logs.backbones.hmr_family import HMRFamilyBackbone
+
+        check_component(name, HMRFamilyBackbone.components, component)
     if checkpoint is None:
         raise ModelFileError(f"--backbone {name} needs --checkpoint PATH ({CHECKPOINT_HINT[name]})")
     body = _smpl(body_model, smpl_model, name, str(device))

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from mvhmr_logs.config import TTAConfig
+from mvhmr_logs.config import COMPONENTS, PRESETS, resolve_tta
 from mvhmr_logs.errors import ConfigError
 
 MODES = ("auto", "calibrated", "calibration-free", "self-calibrated")
@@ -75,6 +75,8 @@ class ProcessOptions:
     ray_address: str | None = None  # None: start Ray here (or join RAY_ADDRESS)
     worker_threads: int | None = None  # torch threads per worker (default: this machine's cores / workers)
     config_file: Path | None = None
+    preset: str | None = None  # "paper": the paper's own configuration (config.paper_tta, no flip test)
+    component: str | None = None  # what the backbone optimises (overrides [tta] component; COMPONENTS)
     tta: Mapping[str, Any] = field(default_factory=dict)  # TOML [tta]: TTAConfig overrides (config.py)
     fail_after_chunks: int | None = field(default=None, repr=False)  # tests: simulate a crash
 
@@ -96,15 +98,19 @@ class ProcessOptions:
             raise ConfigError(f"--subject-height is in metres (0.5 to 2.5), got {self.subject_height_m}")
         if self.steps is not None and self.steps < 0:
             raise ConfigError(f"--steps must be >= 0, got {self.steps}")
+        if self.preset is not None and self.preset not in PRESETS:
+            raise ConfigError(f"--preset must be one of {', '.join(PRESETS)}, not {self.preset!r}")
+        if self.component is not None and self.component not in COMPONENTS:
+            raise ConfigError(f"--component must be one of {', '.join(COMPONENTS)}, not {self.component!r}")
 
     def uses_flip_test(self) -> bool:
         """Whether BlazePose runs its flip test (``detect/blazepose.py``): as set, else (None) when it
-        tracks one person. Measured 2026-12-21 (README): with one person it brings the held-out
-        cameras' tracks closer than DLT and `mvhmr-logs demo`'s PA-MPJPE down; with two, the
-        two-person demos' joints 1-3 mm further from the truth in most frames."""
+        tracks one person outside ``--preset paper``. Measured 2026-12-21 (README): with one person it
+        brings the held-out cameras' tracks closer than DLT and `mvhmr-logs demo`'s PA-MPJPE down; with
+        two, the two-person demos' joints 1-3 mm further from the truth in most frames."""
         if self.flip_test is not None:
             return self.flip_test
-        return self.detector == "blazepose" and self.max_people == 1
+        return self.detector == "blazepose" and self.max_people == 1 and self.preset != "paper"
 
     def in_rrd(self, frame_index: int) -> bool:
         """Whether run.rrd shows this frame set: every ``rrd_every``-th of those the run keeps
@@ -181,10 +187,10 @@ def load_options(
         options = ProcessOptions(input=Path(input_path), **values)
     except TypeError as error:
         raise ConfigError(f"invalid setting: {error}") from error
-    try:
-        TTAConfig().with_table(options.tta)  # unknown TTA settings fail here, before any work
+    try:  # unknown TTA settings fail here, before any work
+        resolve_tta(options.backbone, options.tta, preset=options.preset, component=options.component)
     except ConfigError as error:
-        raise ConfigError(f"{config_file}: {error}") from error
+        raise ConfigError(f"{config_file}: {error}" if config_file else str(error)) from error
     except TypeError as error:
         raise ConfigError(f"{config_file}: invalid [tta] setting: {error}") from error
     return options
