@@ -15,6 +15,12 @@ PA-MPJPE 29.4 → 14.7 mm; calibration-free MPJPE 61.0 → 33.2 mm, PA-MPJPE 29.
 (paper, calibrated: 44.2 → 27.6 mm and 29.9 → 21.6 mm). ``--steps 0,200`` reports only the ends
 (2.5x fewer TTA steps).
 
+``--ablation`` also prints each row's gap to the table's last row (the paper's full setting): the
+median over scenes of MPJPE / PA-MPJPE minus the last row's, with a 95 % bootstrap interval paired by
+scene (eval/intervals.py). ``--layouts synthpose52`` simulates SynthPose's output (17 COCO keypoints
+and 35 anatomical landmarks, weighted by λ_kp and λ_ana) instead of HMR2.0's 44 joints and the 35
+landmarks, e.g. for the kp / ana / kp+ana rows of ``--ablation loss``.
+
 The simulated estimator's optimisable component is the explicit parameters
 (the paper's "SMPL parameters" row); the token/decoder rows of the component
 table need an image backbone and are reported as not applicable.
@@ -39,6 +45,7 @@ from mvhmr_logs.backbones.params import ExplicitParamsBackbone  # noqa: E402
 from mvhmr_logs.body.base import BodyModel  # noqa: E402
 from mvhmr_logs.config import TTAConfig, tta_defaults  # noqa: E402
 from mvhmr_logs.eval.benchmark import MODE_KEYS, Scores, score_result, single_view_scores  # noqa: E402
+from mvhmr_logs.eval.intervals import median_gap_interval  # noqa: E402
 from mvhmr_logs.eval.synthetic import (  # noqa: E402
     PAPER_STEPS_MM,
     DetectorNoise,
@@ -178,6 +185,37 @@ def _detector(scale: float) -> DetectorNoise:
     return dataclasses.replace(d, sigma_px=d.sigma_px * scale, outlier_rate=d.outlier_rate * scale)
 
 
+def _gaps(out_rows: list[dict], per_scene: dict[str, Scores]) -> None:
+    """Each row against the table's last measured row (the paper's full setting): the gap between
+    the medians over scenes of MPJPE and PA-MPJPE, with its 95 % interval (eval/intervals.py; the
+    scenes are independent draws, so blocks of one, paired by scene). Printed and added to ``out_rows``."""
+    if len(per_scene) < 2 or len(next(iter(per_scene.values())).per_scene_mpjpe) < 2:
+        return
+    ref_label = list(per_scene)[-1]
+    ref = per_scene[ref_label]
+    print(f"\n  median over scenes minus {ref_label!r}'s, mm [95 % interval]")
+    for row in out_rows:
+        sc = per_scene.get(row["row"])
+        if sc is None or row["row"] == ref_label:
+            continue
+        for name, a, b in (
+            ("mpjpe", sc.per_scene_mpjpe, ref.per_scene_mpjpe),
+            ("pa_mpjpe", sc.per_scene_pa_mpjpe, ref.per_scene_pa_mpjpe),
+        ):
+            row[f"{name}_gap"] = median_gap_interval(np.asarray(a), np.asarray(b), block=1).to_json()
+        g, h = row["mpjpe_gap"], row["pa_mpjpe_gap"]
+        print(
+            f"  {row['row']:38s}  MPJPE {g['gap']:+6.1f} [{g['low']:+6.1f}, {g['high']:+6.1f}]"
+            f"   PA-MPJPE {h['gap']:+6.1f} [{h['low']:+6.1f}, {h['high']:+6.1f}]",
+            flush=True,
+        )
+    for row in out_rows:
+        sc = per_scene.get(row["row"])
+        if sc is not None:
+            row["median_mpjpe"] = round(float(np.median(sc.per_scene_mpjpe)), 2)
+            row["median_pa_mpjpe"] = round(float(np.median(sc.per_scene_pa_mpjpe)), 2)
+
+
 def _fmt(v: float) -> str:
     return f"{v:7.1f}"
 
@@ -192,6 +230,12 @@ def main(argv: list[str] | None = None) -> int:
         "--views", type=int, default=None, help="cameras per scene (default 2..8 at random; 4 for --ablation)"
     )
     ap.add_argument("--rig-style", default=None, help="rig style (default: random per scene)")
+    ap.add_argument(
+        "--layouts",
+        default=None,
+        help="comma-separated 2D layouts the simulated detector gives (default: openpose25+19,anatomical35; "
+        "synthpose52: SynthPose's 17 COCO keypoints and 35 landmarks)",
+    )
     ap.add_argument("--body", default="anny", help="body model (anny)")
     ap.add_argument("--tta", default="camerahmr", help="TTA hyper-parameter column (config.tta_defaults)")
     ap.add_argument(
@@ -201,6 +245,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument("--threads", type=int, default=None, help="torch threads (default: all cores)")
     args = ap.parse_args(argv)
+    args.layouts = tuple(x for x in args.layouts.split(",") if x) if args.layouts else None
     if args.threads:
         import torch
 
@@ -220,7 +265,10 @@ def main(argv: list[str] | None = None) -> int:
 
     steps = sorted({int(k) for k in args.steps.split(",") if k})
     scenes = make_scenes(
-        body, args.scenes, args.seed, SceneConfig(num_views=args.views, rig_style=args.rig_style)
+        body,
+        args.scenes,
+        args.seed,
+        SceneConfig(num_views=args.views, rig_style=args.rig_style, layouts=args.layouts),
     )
     views = [len(s.cameras) for s in scenes]
     styles = sorted({s.rig_style for s in scenes})
@@ -275,6 +323,7 @@ def _ablation(args: argparse.Namespace, body, base: TTAConfig, t0: float) -> int
     print(f"ablation {args.ablation} ({table}), {args.mode}, {views} views per scene")
     cache: dict[tuple, list] = {}
     out_rows = []
+    per_scene: dict[str, Scores] = {}
     print(f"  {'row':38s}    MPJPE  PA-MPJPE    MPVPE (mm)")
     for label, overrides, scene_over in rows:
         if overrides is None:
@@ -286,7 +335,10 @@ def _ablation(args: argparse.Namespace, body, base: TTAConfig, t0: float) -> int
         key = (det_scale,)
         if key not in cache:
             config = SceneConfig(
-                num_views=max(views, num_views or 0), rig_style=args.rig_style, detector=_detector(det_scale)
+                num_views=max(views, num_views or 0),
+                rig_style=args.rig_style,
+                detector=_detector(det_scale),
+                layouts=args.layouts,
             )
             cache[key] = make_scenes(body, args.scenes, args.seed, config)
         scenes = cache[key]
@@ -300,6 +352,8 @@ def _ablation(args: argparse.Namespace, body, base: TTAConfig, t0: float) -> int
         out_rows.append(
             {"row": label, **{k: round(v, 2) for k, v in sc.as_dict().items()}, "epe_px": round(epe, 2)}
         )
+        per_scene[label] = sc
+    _gaps(out_rows, per_scene)
     print(f"(took {time.perf_counter() - t0:.1f} s)")
     print(
         json.dumps(

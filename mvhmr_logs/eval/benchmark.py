@@ -45,6 +45,7 @@ class Scores:
     pa_mpjpe: float
     mpvpe: float
     per_scene_mpjpe: tuple[float, ...]
+    per_scene_pa_mpjpe: tuple[float, ...] = ()
 
     def as_dict(self) -> dict[str, float]:
         return {"mpjpe": self.mpjpe, "pa_mpjpe": self.pa_mpjpe, "mpvpe": self.mpvpe}
@@ -77,7 +78,8 @@ def score_result(result: Any, scenes: Sequence[SyntheticScene], body: BodyModel)
 
 def _scores(rows: list[tuple[float, float, float]]) -> Scores:
     arr = np.asarray(rows, dtype=np.float64)
-    return Scores(float(arr[:, 0].mean()), float(arr[:, 1].mean()), float(arr[:, 2].mean()), tuple(arr[:, 0]))
+    means = arr.mean(axis=0)
+    return Scores(float(means[0]), float(means[1]), float(means[2]), tuple(arr[:, 0]), tuple(arr[:, 1]))
 
 
 def single_view_scores(scenes: Sequence[SyntheticScene], body: BodyModel) -> Scores:
