@@ -296,13 +296,15 @@ def test_per_step_losses_plot_on_the_frame_timeline(tmp_path) -> None:
     rows = _rows(writer.path, f"/{CURVE_ROOT}/person_1/curves")
     assert [r["frame"] for r in rows] == [0, 1]
     first = rows[0]
-    assert first["LineStrips2D:labels"] == ["kp", "total"]  # sorted; the all-zero term left out
-    kp, total = (np.asarray(s) for s in first["LineStrips2D:strips"])
+    assert first["LineStrips2D:labels"] == ["total", "kp"]  # largest last value first; the zero term left out
+    total, kp = (np.asarray(s) for s in first["LineStrips2D:strips"])
     np.testing.assert_allclose(total[:, 0], [0.0, CURVE_WIDTH / 2, CURVE_WIDTH])
     # one decade per CURVE_DECADE_UNITS, larger losses higher up (smaller y)
     np.testing.assert_allclose(np.diff(total[:, 1]), [CURVE_DECADE_UNITS] * 2, rtol=1e-5)
     assert np.all(kp[:, 1] > total[:, 1])
     assert all("frame" not in r for r in _rows(writer.path, f"/{CURVE_ROOT}/person_1/axes"))  # static
+    (legend,) = _rows(writer.path, f"/{CURVE_ROOT}/person_1/legend", "Points2D:labels")[:1]
+    assert legend["Points2D:labels"] == ["total 0.1", "kp 0.0001"]
     views = _views(writer.blueprint().root_container)
     (plot,) = [v for v in views if str(v.origin) == f"/{CURVE_ROOT}"]
     assert type(plot).__name__ == "Spatial2DView"

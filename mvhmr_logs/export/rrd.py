@@ -117,12 +117,15 @@ def person_colors(person_id: int) -> tuple[tuple[int, int, int], tuple[int, int,
 
 
 # The per-frame loss plot (log_losses): entity root, the log10 range shown, plot units per decade and
-# of the x axis (any steps), and the gap between people's plots.
+# of the x axis (any number of steps), the gap between people's plots.
 CURVE_ROOT = "tta/loss_curve"
-CURVE_DECADES = (-6, 3)
-CURVE_DECADE_UNITS = 30.0
+CURVE_DECADES = (-4, 2)
+CURVE_DECADE_UNITS = 25.0
 CURVE_WIDTH = 400.0
-CURVE_GAP = 60.0
+CURVE_GAP = 50.0
+CURVE_LEGEND_X = 70.0  # the legend's distance right of the plot
+CURVE_TICK_X = 16.0  # the decades' labels, inside the plot (the view's bounds do not count text)
+CURVE_LEGEND_COLUMNS, CURVE_LEGEND_COLUMN = 2, 170.0  # its columns, and their spacing
 TERM_COLORS = (
     (230, 90, 90), (90, 170, 250), (120, 220, 120), (250, 200, 80), (200, 120, 240), (80, 220, 210),
     (250, 140, 60), (160, 160, 250), (240, 120, 180), (170, 210, 90), (110, 140, 200), (220, 180, 140),
@@ -320,13 +323,15 @@ class RrdWriter:
         # frame under the cursor (a 2D plot); all frames' per-step curves overlaid on `tta_step`.
         plots = rrb.Horizontal(
             rrb.Spatial2DView(origin=f"/{CURVE_ROOT}", name="TTA loss per step, this frame set (log10)"),
-            rrb.TimeSeriesView(origin="/tta/loss_final", name="final TTA loss per frame set"),
-            rrb.TimeSeriesView(origin="/tta/loss", name="TTA loss per step, every frame set (tta_step)"),
-            column_shares=[2, 1, 1],
+            rrb.Vertical(
+                rrb.TimeSeriesView(origin="/tta/loss_final", name="final TTA loss per frame set"),
+                rrb.TimeSeriesView(origin="/tta/loss", name="TTA loss per step, every frame set (tta_step)"),
+            ),
+            column_shares=[3, 2],
         )
         return rrb.Blueprint(
             rrb.Horizontal(
-                view_3d, rrb.Vertical(rrb.Grid(*views_2d), plots, row_shares=[2, 1]), column_shares=[1, 1]
+                view_3d, rrb.Vertical(rrb.Grid(*views_2d), plots, row_shares=[3, 2]), column_shares=[1, 1]
             ),
             rrb.TimePanel(timeline="frame"),
             collapse_panels=True,
@@ -657,33 +662,54 @@ class RrdWriter:
         """This frame set's per-step curves as a 2D plot on the ``frame`` timeline (``CURVE_ROOT``): x the
         step, y log10 of each term (up is larger), clamped to ``CURVE_DECADES``; a term that is 0 at every
         step is left out. So the curves of the frame under the cursor show without switching timelines;
-        each person's plot sits below the previous person's."""
+        each person's plot sits below the previous person's, with a legend (term, final value) beside it
+        ordered as the curves end."""
         rec = self._rec
         base = f"{CURVE_ROOT}/person_{person_id}"
         lo, hi = CURVE_DECADES
-        top = person_id * (CURVE_DECADE_UNITS * (hi - lo) + CURVE_GAP)
+        height = CURVE_DECADE_UNITS * (hi - lo)
+        top = person_id * (height + CURVE_GAP)
 
         def y(v: np.ndarray) -> np.ndarray:
             return top + CURVE_DECADE_UNITS * (hi - np.log10(np.clip(v, 10.0**lo, 10.0**hi)))
 
         steps = values.shape[0]
         x = CURVE_WIDTH * np.arange(steps) / max(steps - 1, 1)
-        shown = [k for k, t in enumerate(terms) if np.any(values[:, k] > 0)]
+        shown = [k for k in range(len(terms)) if np.any(values[:, k] > 0)]
+        shown.sort(key=lambda k: -values[-1, k])  # the legend from the top, as the curves end
+        colors = [_term_color(terms[k]) for k in shown]
         rec.log(
             f"{base}/curves",
             rr.LineStrips2D(
                 [np.c_[x, y(values[:, k])] for k in shown],
                 labels=[terms[k] for k in shown],
-                colors=[_term_color(terms[k]) for k in shown],
+                colors=colors,
                 radii=rr.Radius.ui_points(1.5),
+                show_labels=False,
+            ),
+        )
+        per_column = max(1, -(-len(shown) // CURVE_LEGEND_COLUMNS))
+        rec.log(
+            f"{base}/legend",
+            rr.Points2D(
+                [
+                    [
+                        CURVE_WIDTH + CURVE_LEGEND_X + CURVE_LEGEND_COLUMN * (i // per_column),
+                        top + height * (i % per_column + 0.5) / per_column,
+                    ]
+                    for i in range(len(shown))
+                ],
+                labels=[f"{terms[k]} {values[-1, k]:.2g}" for k in shown],
+                colors=colors,
+                radii=rr.Radius.ui_points(4.0),
                 show_labels=True,
             ),
         )
         rec.log(
             f"{base}/title",
             rr.Points2D(
-                [[0.0, top - 0.4 * CURVE_DECADE_UNITS]],
-                labels=[f"person {person_id}, frame set {frame_index}: TTA loss per step (log10)"],
+                [[CURVE_WIDTH / 2, top - 0.9 * CURVE_DECADE_UNITS]],
+                labels=[f"person {person_id}, frame set {frame_index}"],
                 radii=0.0,
                 show_labels=True,
             ),
@@ -701,11 +727,21 @@ class RrdWriter:
                 ),
                 static=True,
             )
+            # an invisible line over the plot to the legend's far side: the view fits its bounds to the
+            # geometry, not to the labels' text
+            right = CURVE_WIDTH + CURVE_LEGEND_X + CURVE_LEGEND_COLUMN * CURVE_LEGEND_COLUMNS
+            edge = top - CURVE_GAP / 2
+            rec.log(
+                f"{base}/bounds",
+                rr.LineStrips2D([[[0.0, edge], [right, edge]]], colors=[(0, 0, 0, 0)]),
+                static=True,
+            )
+            labelled = decades % 2 == hi % 2  # every other decade: the labels keep apart
             rec.log(
                 f"{base}/ticks",
                 rr.Points2D(
-                    np.c_[np.full(len(ticks), -6.0), ticks],
-                    labels=[f"1e{d}" for d in decades],
+                    np.c_[np.full(int(labelled.sum()), CURVE_TICK_X), ticks[labelled]],
+                    labels=[f"1e{d}" for d in decades[labelled]],
                     radii=0.0,
                     show_labels=True,
                 ),
