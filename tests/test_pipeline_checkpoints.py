@@ -75,10 +75,11 @@ def synthpose_dir(tmp_path_factory) -> Path:
 # backbone, detector, recording ("scene" or "real"), mode, preset. The random SynthPose's points fall
 # anywhere in the box: no two cameras' agree, so the subject selector drops views in a calibrated run;
 # calibration-free it keeps them (and that mode is covered too).
+REAL = pytest.mark.shared_data
 CASES = [
     ("hmr2", "log", "scene", "auto", None),
-    ("camerahmr", "blazepose", "real", "auto", None),
-    ("tokenhmr", "synthpose", "real", "calibration-free", "paper"),
+    pytest.param("camerahmr", "blazepose", "real", "auto", None, marks=REAL),
+    pytest.param("tokenhmr", "synthpose", "real", "calibration-free", "paper", marks=REAL),
 ]
 
 
