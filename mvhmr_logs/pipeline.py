@@ -30,7 +30,7 @@ import torch
 from mvhmr_logs.backbones.base import Backbone
 from mvhmr_logs.body.base import BodyModel
 from mvhmr_logs.body.keypoints import get_layout
-from mvhmr_logs.config import TTAConfig, tta_defaults
+from mvhmr_logs.config import TTAConfig, resolve_tta
 from mvhmr_logs.detect.base import Detector
 from mvhmr_logs.errors import ConfigError, InputError
 from mvhmr_logs.export.chunked import ChunkRecord, FrameRangeReader, chunk_predecessors, plan_chunks
@@ -567,16 +567,20 @@ class Pipeline:
             people = detections[fs.frame_index]
             detected_by_view: dict[str, list[np.ndarray]] = {}
             fitted_by_view: dict[str, list[np.ndarray]] = {}
+            detected_ids: dict[str, list[int]] = {}
+            fitted_ids: dict[str, list[int]] = {}
             bodies = []
             for person_id, det in people.items():
                 for c in fs.camera_names:
                     if (p := det.subject(c)) is not None:
                         detected_by_view.setdefault(c, []).append(np.asarray(p.keypoints))
+                        detected_ids.setdefault(c, []).append(person_id)
                 if (fs.frame_index, person_id) in fused:
                     result, f = fused[fs.frame_index, person_id]
                     ref = result.frame_of_reference[f]
                     for c, uv in reproject_all(self.cameras, result.joints3d[f][:coco], ref).items():
                         fitted_by_view.setdefault(c, []).append(uv)
+                        fitted_ids.setdefault(c, []).append(person_id)
                     label = self.frame_label or ref
                     bodies.append(BodyVisual(person_id, label, result.joints3d[f], result.vertices[f]))
             detected = {c: np.stack(v) for c, v in detected_by_view.items()}
@@ -589,6 +593,9 @@ class Pipeline:
                     detected=detected,
                     fitted=fitted,
                     bodies=bodies,
+                    fitted_layout="coco17",  # joints3d's first 17 (TTAResult)
+                    detected_ids=detected_ids,
+                    fitted_ids=fitted_ids,
                 )
             )
         return out
@@ -689,10 +696,10 @@ def _build_stages(
         flip_test=options.uses_flip_test(),
     )
     paths = {"checkpoint": options.checkpoint} if options.checkpoint is not None else {}
-    backbone = make_backbone(options.backbone, body, device=device, **paths)
-    tta = tta_defaults(options.backbone).with_table(options.tta)
-    if options.steps is not None:
-        tta = tta.with_overrides(steps=options.steps)
+    tta = resolve_tta(
+        options.backbone, options.tta, preset=options.preset, component=options.component, steps=options.steps
+    )
+    backbone = make_backbone(options.backbone, body, device=device, component=tta.component, **paths)
     return Pipeline(options, cameras, mode, device, body, detector, backbone, tta)
 
 
@@ -946,9 +953,12 @@ def _process_locked(options: ProcessOptions, progress: Any, t0: float) -> Proces
     plan = plan_chunks(frame_order, options.batch_frames, finished)
     before = chunk_predecessors(frame_order, plan, finished)
 
+    tta_settings = dataclasses.asdict(run.stages.tta_config)  # the TTA the run fits with (preset, table)
+
     def status(state: str, stats: RunStats) -> dict[str, Any]:
         extra = _extra(run.mode, run.device, rec, summary, tracks, resumed_after, landmarks, run.warnings)
         extra["rig"] = rig
+        extra["tta"] = tta_settings
         extra["workers"] = options.workers
         extra["rerun"].update(images=options.rrd_images, every=options.rrd_every)  # what run.rrd shows
         return write_run_json(
