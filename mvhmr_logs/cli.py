@@ -120,10 +120,16 @@ def process_cmd(
     executor: str = typer.Option(None, "--executor", help="processes (default: this machine) | ray."),
     ray_address: str = typer.Option(None, "--ray-address", help="Ray cluster to join (default: start one)."),
     worker_threads: int = typer.Option(None, "--worker-threads", help="Torch threads per worker."),
+    export: str = typer.Option(None, "--export", help="Also write these formats at the end (as export --to)."),
 ) -> None:
     """Recording → tracks.parquet (body tracks), traces.parquet, run.rrd (Rerun) and run.json."""
     from mvhmr_logs.export.options import load_options
     from mvhmr_logs.pipeline import RichProgress, process
+
+    if export is not None:
+        from mvhmr_logs.interop import parse_formats
+
+        formats = parse_formats(export)  # a typo fails before the run, not after it
 
     flags = {"out_dir": out, "mode": mode, "cameras": cameras, "start_s": start, "end_s": end, "every": every,
              "min_views": min_views, "steps": steps, "backbone": backbone, "checkpoint": checkpoint,
@@ -144,6 +150,11 @@ def process_cmd(
         typer.echo(f"{result.out_dir}: {run['rows']} rows from {run['framesets']['read']} frame sets "
                    f"({run['framesets']['skipped']} skipped), {run.get('seconds_per_frameset')} s/frame set"
                    f"{workers}" + (f", {wall:.0f} s wall" if wall is not None else ""), err=True)
+    if export is not None:
+        from mvhmr_logs.interop import export_formats
+
+        for done in export_formats(result.out_dir, formats):
+            _say_exported(done)
 
 
 # -- smooth (export) --------------------------------------------------------------------------------
@@ -161,6 +172,34 @@ def smooth_cmd(
     short = report.runs_too_short
     typer.echo(f"{path}: {report.rows} rows, {report.runs_filtered} runs filtered at {cutoff_hz:g} Hz"
                + (f", {short} too short to filter (left as they were)" if short else ""))
+
+
+# -- export (interop) ------------------------------------------------------------------------------
+def _say_exported(result) -> None:
+    for line in result.notes:
+        typer.echo(f"{result.format}: {line}", err=True)
+    for path in result.files:
+        typer.echo(str(path))
+
+
+@app.command("export")
+def export_cmd(
+    run_dir: str = typer.Argument(..., help="A run folder of process (or its tracks.parquet)."),
+    to: str = typer.Option(..., "--to", help="trc | c3d | amass | bvh | glb | mcap | opensim."),
+    out: str = typer.Option(None, "-o", "--out", help="Output file (opensim: folder; default: beside the tracks)."),
+    person: int = typer.Option(None, "--person", help="Only this person id (default: everyone)."),
+    smoothed: bool = typer.Option(False, "--smoothed", help="Export the smoothed tracks (as smooth's defaults)."),
+    up: str = typer.Option("auto", "--up", help="The tracks' up axis: auto (from the bodies) | +z | -y | ..."),
+    influences: int = typer.Option(4, "--influences", help="glb: skin weights per vertex, 4 or 8."),
+    with_input: bool = typer.Option(False, "--with-input", help="mcap: copy the recording's messages in."),
+    smpl_model: str = typer.Option(None, "--smpl-model", help="The SMPL file (SMPL runs; default: the run's)."),
+) -> None:
+    """Write a run's tracks for other tools (Blender, OpenSim, SMPL/AMASS, Foxglove); never re-fits."""
+    from mvhmr_logs.interop import ExportOptions, export_run
+
+    options = ExportOptions(person=person, smoothed=smoothed, up=up, influences=influences,
+                            with_input=with_input, smpl_model=smpl_model)
+    _say_exported(export_run(run_dir, to.strip().lower(), out, options))
 
 
 # -- demo (eval) ------------------------------------------------------------------------------------
