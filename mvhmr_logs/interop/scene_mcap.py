@@ -12,7 +12,8 @@ Topics (protobuf, ``foxglove-schemas-protobuf``; log and publish time = the rows
 
 Positions are the tracks' own frame of reference (``world``), no axis change: Foxglove draws the
 bodies where the cameras see them. With ``with_input`` every message of the input recording is
-copied in as it is (schemas, channels and message bytes unchanged; images, calibration, ``/tf``),
+copied in as it is (schemas, channels and message bytes unchanged; images, calibration, ``/tf``;
+its metadata records and attachments too),
 so the file is still a recording ``mvhmr-logs inspect`` reads, with the bodies over the footage.
 """
 
@@ -161,5 +162,19 @@ def write_scene_mcap(path: Path, people: list[PersonTrack], body, bones: list[tu
                 writer.add_message(channels[channel.id], log_time=log_time, data=data, publish_time=publish)
                 topic = channel.topic
             counts[topic] = counts.get(topic, 0) + 1
+        if input_path is not None:
+            _copy_records(Path(input_path), writer)
         writer.finish()
     return counts
+
+
+def _copy_records(path: Path, writer) -> None:
+    """The input's metadata records and attachments, as they are."""
+    from mcap.reader import make_reader
+
+    with open(path, "rb") as fh:
+        reader = make_reader(fh)
+        for record in reader.iter_metadata():
+            writer.add_metadata(record.name, dict(record.metadata))
+        for att in reader.iter_attachments():
+            writer.add_attachment(att.create_time, att.log_time, att.name, att.media_type, att.data)
