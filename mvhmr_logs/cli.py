@@ -120,7 +120,7 @@ def process_cmd(
     executor: str = typer.Option(None, "--executor", help="processes (default: this machine) | ray."),
     ray_address: str = typer.Option(None, "--ray-address", help="Ray cluster to join (default: start one)."),
     worker_threads: int = typer.Option(None, "--worker-threads", help="Torch threads per worker."),
-    export: str = typer.Option(None, "--export", help="Also write these formats at the end (as export --to)."),
+    export: str = typer.Option(None, "--export", help="Also write these formats at the end (export --to)."),
 ) -> None:
     """Recording → tracks.parquet (body tracks), traces.parquet, run.rrd (Rerun) and run.json."""
     from mvhmr_logs.export.options import load_options
@@ -186,19 +186,22 @@ def _say_exported(result) -> None:
 def export_cmd(
     run_dir: str = typer.Argument(..., help="A run folder of process (or its tracks.parquet)."),
     to: str = typer.Option(..., "--to", help="trc | c3d | amass | bvh | glb | mcap | opensim."),
-    out: str = typer.Option(None, "-o", "--out", help="Output file (opensim: folder; default: beside the tracks)."),
+    out: str = typer.Option(None, "-o", "--out", help="Output file (opensim: a folder)."),
     person: int = typer.Option(None, "--person", help="Only this person id (default: everyone)."),
-    smoothed: bool = typer.Option(False, "--smoothed", help="Export the smoothed tracks (as smooth's defaults)."),
-    up: str = typer.Option("auto", "--up", help="The tracks' up axis: auto (from the bodies) | +z | -y | ..."),
+    smoothed: bool = typer.Option(False, "--smoothed", help="tracks.smoothed.parquet (from smooth)."),
+    up: str = typer.Option("auto", "--up", help="The tracks' up axis: auto (from the bodies) | +z | -y ..."),
     influences: int = typer.Option(4, "--influences", help="glb: skin weights per vertex, 4 or 8."),
+    bone_lengths: str = typer.Option(
+        "median", "--bone-lengths", help="bvh: median (one skeleton) | per-frame (each row's shape)."
+    ),
     with_input: bool = typer.Option(False, "--with-input", help="mcap: copy the recording's messages in."),
-    smpl_model: str = typer.Option(None, "--smpl-model", help="The SMPL file (SMPL runs; default: the run's)."),
+    smpl_model: str = typer.Option(None, "--smpl-model", help="The SMPL file (default: the run's)."),
 ) -> None:
     """Write a run's tracks for other tools (Blender, OpenSim, SMPL/AMASS, Foxglove); never re-fits."""
     from mvhmr_logs.interop import ExportOptions, export_run
 
     options = ExportOptions(person=person, smoothed=smoothed, up=up, influences=influences,
-                            with_input=with_input, smpl_model=smpl_model)
+                            bone_lengths=bone_lengths, with_input=with_input, smpl_model=smpl_model)
     _say_exported(export_run(run_dir, to.strip().lower(), out, options))
 
 

@@ -25,8 +25,11 @@ FPS = 60.0
 UPRIGHT = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
 
 
-def person_params(body, frames: np.ndarray, seed: int, offset_m: float = 0.0) -> dict[str, np.ndarray]:
-    """Axis-angle params of one person over ``frames`` (constant shape; a plausible moving pose)."""
+def person_params(
+    body, frames: np.ndarray, seed: int, offset_m: float = 0.0, shape_noise: float = 0.0
+) -> dict[str, np.ndarray]:
+    """Axis-angle params of one person over ``frames`` (a plausible moving pose; the shape constant,
+    or with ``shape_noise`` changing from row to row as a per-frame fit's does)."""
     from scipy.spatial.transform import Rotation
 
     rng = np.random.default_rng(seed)
@@ -39,28 +42,55 @@ def person_params(body, frames: np.ndarray, seed: int, offset_m: float = 0.0) ->
     orient = (turn * Rotation.from_matrix(UPRIGHT)).as_rotvec()
     transl = np.c_[0.3 * t + offset_m, 0.1 * np.sin(2 * np.pi * t), np.full_like(t, 0.95)]
     shape = np.tile(rng.normal(0.0, 0.08, body.shape_dim), (len(t), 1))
+    shape = shape + rng.normal(0.0, shape_noise, shape.shape)
     return {"global_orient": orient, "body_pose": pose, "shape": shape, "transl": transl}
 
 
 @torch.no_grad()
 def rows_for(body, params: dict[str, np.ndarray], frames: np.ndarray, person_id: int) -> list[BodyTrackRow]:
     f32 = {k: torch.as_tensor(v, dtype=torch.float32) for k, v in params.items()}
-    out = body(f32["global_orient"], f32["body_pose"], f32["shape"], f32["transl"], rotation="axis_angle",
-               layouts=("coco17",), vertex_ids=())
+    out = body(
+        f32["global_orient"],
+        f32["body_pose"],
+        f32["shape"],
+        f32["transl"],
+        rotation="axis_angle",
+        layouts=("coco17",),
+        vertex_ids=(),
+    )
     joints3d = torch.cat([out.keypoints["coco17"], out.joints], dim=1).numpy()
     rows = []
     for i, f in enumerate(frames):
-        rows.append(BodyTrackRow(
-            frame_index=int(f), timestamp_ns=T0_NS + int(round(f * 1e9 / FPS)), person_id=person_id,
-            body_model=body.name, frame_of_reference="world",
-            global_orient=params["global_orient"][i], body_pose=params["body_pose"][i].reshape(-1),
-            shape=params["shape"][i], transl=params["transl"][i], joints3d=joints3d[i],
-            views=("cam01", "cam02"), reprojection_error_px=2.0, tta_steps=10, loss_final=1.0))
+        rows.append(
+            BodyTrackRow(
+                frame_index=int(f),
+                timestamp_ns=T0_NS + int(round(f * 1e9 / FPS)),
+                person_id=person_id,
+                body_model=body.name,
+                frame_of_reference="world",
+                global_orient=params["global_orient"][i],
+                body_pose=params["body_pose"][i].reshape(-1),
+                shape=params["shape"][i],
+                transl=params["transl"][i],
+                joints3d=joints3d[i],
+                views=("cam01", "cam02"),
+                reprojection_error_px=2.0,
+                tta_steps=10,
+                loss_final=1.0,
+            )
+        )
     return rows
 
 
-def write_tracks(folder: Path, body, frames: int = 12, people: int = 1, gap: tuple[int, int] | None = None,
-                 config: dict | None = None) -> Path:
+def write_tracks(
+    folder: Path,
+    body,
+    frames: int = 12,
+    people: int = 1,
+    gap: tuple[int, int] | None = None,
+    config: dict | None = None,
+    shape_noise: float = 0.0,
+) -> Path:
     """Write ``folder/tracks.parquet`` (and return it) for ``body``."""
     folder.mkdir(parents=True, exist_ok=True)
     rows: list[BodyTrackRow] = []
@@ -68,13 +98,19 @@ def write_tracks(folder: Path, body, frames: int = 12, people: int = 1, gap: tup
         idx = np.arange(frames) if person == 0 else np.arange(frames // 3, frames)
         if gap is not None and person == 0:
             idx = idx[(idx < gap[0]) | (idx >= gap[1])]
-        params = person_params(body, idx.astype(np.float64), seed=person, offset_m=-1.0 * person)
+        params = person_params(
+            body, idx.astype(np.float64), seed=person, offset_m=-1.0 * person, shape_noise=shape_noise
+        )
         rows += rows_for(body, params, idx, person)
     table = rows_to_table(rows)
     names = tuple(get_layout("coco17").names) + ("root",) + tuple(body.body_pose_joint_names)
-    meta = tracks_metadata(config=config or {"body_model": body.name}, source={"path": ""},
-                           joint_names=names, body_pose_joint_names=body.body_pose_joint_names,
-                           shape_names=body.shape_names)
+    meta = tracks_metadata(
+        config=config or {"body_model": body.name},
+        source={"path": ""},
+        joint_names=names,
+        body_pose_joint_names=body.body_pose_joint_names,
+        shape_names=body.shape_names,
+    )
     table = table.replace_schema_metadata({k.encode(): v.encode() for k, v in meta.items()})
     path = folder / "tracks.parquet"
     pq.write_table(table, path)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -103,17 +104,17 @@ def _parse_bvh(text: str):
             stack.pop()
             i += 1
         elif tok == "OFFSET":
-            joints[-1]["offset"] = np.array([float(v) for v in tokens[i + 1:i + 4]])
+            joints[-1]["offset"] = np.array([float(v) for v in tokens[i + 1 : i + 4]])
             i += 4
         elif tok == "CHANNELS":
             n = int(tokens[i + 1])
-            joints[-1]["channels"] = tokens[i + 2:i + 2 + n]
+            joints[-1]["channels"] = tokens[i + 2 : i + 2 + n]
             i += 2 + n
         else:
             i += 1
     frames = int(tokens[i + 2])
     frame_time = float(tokens[i + 5])
-    values = np.array([float(v) for v in tokens[i + 6:]]).reshape(frames, -1)
+    values = np.array([float(v) for v in tokens[i + 6 :]]).reshape(frames, -1)
     return joints, frame_time, values
 
 
@@ -124,6 +125,8 @@ def _bvh_positions(joints, values: np.ndarray) -> np.ndarray:
         col, world = 0, []
         for j, jt in enumerate(joints):
             R, pos = np.eye(3), jt["offset"].copy()
+            if any(ch.endswith("position") for ch in jt["channels"]):
+                pos = np.zeros(3)  # position channels are the joint's translation (Blender's reading)
             for ch in jt["channels"]:
                 v = row[col]
                 col += 1
@@ -156,6 +159,23 @@ def test_bvh_forward_kinematics_gives_the_joints(run_dir: Path, anny_body) -> No
     for row in (0, 3, 8):  # three frames of the table (before and after the gap)
         err = np.linalg.norm(fk[frames[row], :] - skeleton[row, order], axis=-1)
         assert err.max() < 1e-3, (row, err.max())
+
+
+def test_bvh_per_frame_bone_lengths_follow_a_changing_shape(tmp_path: Path, anny_body) -> None:
+    run = tmp_path / "run"
+    write_tracks(run, anny_body, frames=6, shape_noise=0.15)
+    _, world = _world_joints(run, 0)
+    skeleton = world[:, COCO:] @ to_y_up("+z").T
+    names = ["root", *anny_body.body_pose_joint_names]
+    errors = {}
+    for lengths in ("median", "per-frame"):
+        path = export_run(run, "bvh", tmp_path / f"{lengths}.bvh", ExportOptions(bone_lengths=lengths)).files[
+            0
+        ]
+        joints, _, values = _parse_bvh(path.read_text())
+        order = [names.index(jt["name"]) for jt in joints]
+        errors[lengths] = np.linalg.norm(_bvh_positions(joints, values) - skeleton[:, order], axis=-1).max()
+    assert errors["per-frame"] < 1e-3 < errors["median"]
 
 
 def _glb_posed(path: Path, animation: int, key: int, skin: int) -> np.ndarray:
@@ -198,12 +218,15 @@ def _glb_posed(path: Path, animation: int, key: int, skin: int) -> np.ndarray:
     pos = arr(at.POSITION, np.float32, 3).astype(float)
     homog = np.c_[pos, np.ones(len(pos))]
     out = np.zeros((len(pos), 3))
-    for jn, wn in ((at.JOINTS_0, at.WEIGHTS_0), (getattr(at, "JOINTS_1", None), getattr(at, "WEIGHTS_1", None))):
+    for jn, wn in (
+        (at.JOINTS_0, at.WEIGHTS_0),
+        (getattr(at, "JOINTS_1", None), getattr(at, "WEIGHTS_1", None)),
+    ):
         if jn is None:
             continue
         J, W = arr(jn, np.uint16, 4), arr(wn, np.float32, 4).astype(float)
         for c in range(4):
-            out += W[:, c:c + 1] * np.einsum("vab,vb->va", mats[J[:, c]], homog)[:, :3]
+            out += W[:, c : c + 1] * np.einsum("vab,vb->va", mats[J[:, c]], homog)[:, :3]
     return out
 
 
@@ -211,9 +234,17 @@ def _model_vertices(anny_body, run_dir: Path, person: int, row: int) -> np.ndarr
     t = pq.read_table(run_dir / "tracks.parquet").to_pydict()
     rows = [i for i, p in enumerate(t["person_id"]) if p == person]
     i = rows[row]
-    f32 = {k: torch.tensor([t[k][i]], dtype=torch.float32) for k in ("global_orient", "body_pose", "shape", "transl")}
-    out = anny_body(f32["global_orient"], f32["body_pose"].view(1, -1, 3), f32["shape"], f32["transl"],
-                    rotation="axis_angle")
+    f32 = {
+        k: torch.tensor([t[k][i]], dtype=torch.float32)
+        for k in ("global_orient", "body_pose", "shape", "transl")
+    }
+    out = anny_body(
+        f32["global_orient"],
+        f32["body_pose"].view(1, -1, 3),
+        f32["shape"],
+        f32["transl"],
+        rotation="axis_angle",
+    )
     return out.vertices[0].double().numpy() @ to_y_up("+z").T
 
 
@@ -252,8 +283,12 @@ def test_amass_npz_with_smplx_gives_our_joints(tmp_path: Path) -> None:
     assert str(npz["gender"]) == "neutral" and float(npz["mocap_framerate"]) == pytest.approx(60.0, rel=1e-4)
     layer = smplx.SMPL(model_path=str(model))
     f64 = {k: torch.as_tensor(npz[k], dtype=torch.float32) for k in ("poses", "trans", "betas")}
-    out = layer(betas=f64["betas"].expand(8, -1), global_orient=f64["poses"][:, :3],
-                body_pose=f64["poses"][:, 3:], transl=f64["trans"])
+    out = layer(
+        betas=f64["betas"].expand(8, -1),
+        global_orient=f64["poses"][:, :3],
+        body_pose=f64["poses"][:, 3:],
+        transl=f64["trans"],
+    )
     _, world = _world_joints(run, 0)
     ours = world[:, COCO:] @ to_z_up("+z").T
     assert np.abs(out.joints[:, :24].detach().numpy() - ours).max() < 1e-3
@@ -330,7 +365,9 @@ def test_mcap_with_input_is_still_the_recording(tmp_path: Path, anny_body) -> No
 
 def test_cli_export_and_one_line_errors(run_dir: Path, tmp_path: Path) -> None:
     runner = CliRunner()
-    done = runner.invoke(app, ["export", str(run_dir), "--to", "bvh", "--person", "1", "-o", str(tmp_path / "a.bvh")])
+    done = runner.invoke(
+        app, ["export", str(run_dir), "--to", "bvh", "--person", "1", "-o", str(tmp_path / "a.bvh")]
+    )
     assert done.exit_code == 0, done.output
     assert (tmp_path / "a.bvh").read_text().startswith("HIERARCHY")
     empty = tmp_path / "empty"
@@ -344,8 +381,12 @@ def test_cli_export_and_one_line_errors(run_dir: Path, tmp_path: Path) -> None:
     broken = tmp_path / "broken"
     broken.mkdir()
     (broken / "tracks.parquet").write_bytes(b"not parquet at all")
-    for folder, says in ((empty, "no rows"), (foreign, "not a tracks.parquet"), (broken, "not a readable Parquet"),
-                         (tmp_path / "missing", "no such tracks file")):
+    for folder, says in (
+        (empty, "no rows"),
+        (foreign, "not a tracks.parquet"),
+        (broken, "not a readable Parquet"),
+        (tmp_path / "missing", "no such tracks file"),
+    ):
         res = runner.invoke(app, ["export", str(folder), "--to", "trc"])
         assert isinstance(res.exception, MvhmrError) and says in str(res.exception), (folder, res.output)
         assert "\n" not in str(res.exception)
@@ -353,6 +394,54 @@ def test_cli_export_and_one_line_errors(run_dir: Path, tmp_path: Path) -> None:
         res = runner.invoke(app, ["export", str(run_dir), *args])
         assert isinstance(res.exception, MvhmrError) and says in str(res.exception), res.output
     # the console entry point: one line on stderr, exit status 2
-    proc = subprocess.run([sys.executable, "-c", "from mvhmr_logs.cli import main; main()", "export", str(foreign),
-                           "--to", "glb"], capture_output=True, text=True, timeout=120)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-c",
+            "from mvhmr_logs.cli import main; main()",
+            "export",
+            str(foreign),
+            "--to",
+            "glb",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert proc.returncode == 2 and proc.stderr.strip().count("\n") == 0 and "foreign" in proc.stderr
+
+
+def test_smoothed_exports_the_smoothed_tracks(tmp_path: Path, anny_body) -> None:
+    from mvhmr_logs.errors import InputError
+    from mvhmr_logs.export.smoothing import smooth_tracks_file
+
+    run = tmp_path / "run"
+    write_tracks(run, anny_body, frames=40)
+    with pytest.raises(InputError, match="mvhmr-logs smooth"):
+        export_run(run, "trc", options=ExportOptions(smoothed=True))
+    smoothed, _ = smooth_tracks_file(run / "tracks.parquet", cutoff_hz=3.0)
+    (result,) = export_formats(run, ["trc"], tmp_path / "out", ExportOptions(smoothed=True))
+    assert result.files[0].name == "tracks.smoothed.trc"
+    joints = np.asarray(pq.read_table(smoothed).column("joints3d").to_pylist())
+    assert np.abs(pose2sim_to_world(read_trc(result.files[0]).positions_m) - joints).max() < 2e-6
+
+
+def test_opensim_scales_and_runs_ik(tmp_path: Path, anny_body) -> None:
+    pytest.importorskip("opensim", reason="OpenSim is the optional extra [opensim]")
+    from mvhmr_logs.interop.opensim import setup_folder
+
+    try:
+        setup_folder()
+    except Exception as error:  # noqa: BLE001 - the reason goes to the skip
+        pytest.skip(str(error))
+    run = tmp_path / "run"
+    write_tracks(run, anny_body, frames=10)
+    (result,) = export_formats(run, ["opensim"])
+    names = {f.name for f in result.files}
+    assert {"markers.trc", "scaled.osim", "ik.mot", "ik_marker_errors.sto"} <= names
+    from mvhmr_logs.interop.opensim import read_storage
+
+    cols, rows = read_storage(run / "opensim" / "ik.mot")
+    assert rows.shape[0] == 10 and "knee_angle_r" in cols
+    rms = float(re.search(r"RMS error ([\d.]+) mm mean", " ".join(result.notes)).group(1))
+    assert rms < 40.0  # the body model's joints are not the model's markers, but they are close

@@ -18,8 +18,15 @@ from mvhmr_logs.errors import ConfigError, InputError
 from mvhmr_logs.interop.tracks import PersonTrack, RunTracks, fill_gaps, load_run, to_y_up, to_z_up, up_axis
 
 FORMATS = ("trc", "c3d", "amass", "bvh", "glb", "mcap", "opensim")
-SUFFIX = {"trc": ".trc", "c3d": ".c3d", "amass": ".npz", "bvh": ".bvh", "glb": ".glb", "mcap": ".mcap",
-          "opensim": ""}
+SUFFIX = {
+    "trc": ".trc",
+    "c3d": ".c3d",
+    "amass": ".npz",
+    "bvh": ".bvh",
+    "glb": ".glb",
+    "mcap": ".mcap",
+    "opensim": "",
+}
 
 
 @dataclass
@@ -34,13 +41,16 @@ class ExportResult:
 @dataclass(frozen=True)
 class ExportOptions:
     """``up``: the frame of reference's up axis (``auto``: from the bodies); ``influences``: skin
-    weights per vertex in ``glb`` (4 or 8); ``with_input``: ``mcap`` copies the recording in;
-    ``smpl_model``: the SMPL file when the run's is elsewhere now."""
+    weights per vertex in ``glb`` (4 or 8); ``bone_lengths``: ``bvh``'s skeleton of the median shape
+    (``median``) or of each row's (``per-frame``: position channels on every joint);
+    ``with_input``: ``mcap`` copies the recording in; ``smpl_model``: the SMPL file when the run's
+    is elsewhere now."""
 
     person: int | None = None
     smoothed: bool = False
     up: str = "auto"
     influences: int = 4
+    bone_lengths: str = "median"
     with_input: bool = False
     smpl_model: str | None = None
 
@@ -50,8 +60,10 @@ def parse_formats(text: str) -> list[str]:
     names = [n.strip().lower() for n in text.split(",") if n.strip()]
     bad = [n for n in names if n not in FORMATS]
     if bad or not names:
-        raise ConfigError(f"--to/--export {text!r}: unknown format(s) {', '.join(bad) or '(none)'}; "
-                          f"choose from {', '.join(FORMATS)}")
+        raise ConfigError(
+            f"--to/--export {text!r}: unknown format(s) {', '.join(bad) or '(none)'}; "
+            f"choose from {', '.join(FORMATS)}"
+        )
     return names
 
 
@@ -67,8 +79,10 @@ def per_person(path: Path, person: PersonTrack, several: bool) -> Path:
 
 def _up(run: RunTracks, options: ExportOptions, result: ExportResult) -> str:
     up = up_axis(run) if options.up == "auto" else options.up
-    result.notes.append(f"up axis of {run.people[0].frame_of_reference!r}: {up}"
-                        + (" (from the bodies)" if options.up == "auto" else ""))
+    result.notes.append(
+        f"up axis of {run.people[0].frame_of_reference!r}: {up}"
+        + (" (from the bodies)" if options.up == "auto" else "")
+    )
     return up
 
 
@@ -99,8 +113,12 @@ class _Context:
         if self._body is None:
             from mvhmr_logs.interop.skeleton import load_body
 
-            self._body = load_body(self.run.config, self.run.body_model, self.run.people[0].shape.shape[1],
-                                   self.options.smpl_model)
+            self._body = load_body(
+                self.run.config,
+                self.run.body_model,
+                self.run.people[0].shape.shape[1],
+                self.options.smpl_model,
+            )
         return self._body
 
     def skeleton(self, track: PersonTrack):
@@ -119,6 +137,7 @@ def _markers(fmt: str) -> Callable:
         write = write_trc if fmt == "trc" else write_c3d
         for p in people:
             result.files.append(write(per_person(out, p, len(people) > 1), names, p, A))
+
     return run_fmt
 
 
@@ -138,8 +157,18 @@ def _bvh(ctx: _Context, out: Path, result: ExportResult) -> None:
     people = _filled(ctx.run, result)
     names = _skeleton_names(ctx.run, ctx.body)
     for p in people:
-        result.files.append(write_bvh(per_person(out, p, len(people) > 1), ctx.skeleton(p), names, p,
-                                      ctx.body, A))
+        result.files.append(
+            write_bvh(
+                per_person(out, p, len(people) > 1),
+                ctx.skeleton(p),
+                names,
+                p,
+                ctx.body,
+                A,
+                frame_lengths=ctx.options.bone_lengths == "per-frame",
+            )
+        )
+    result.notes.append(f"bone lengths: {ctx.options.bone_lengths}")
 
 
 def _glb(ctx: _Context, out: Path, result: ExportResult) -> None:
@@ -150,7 +179,9 @@ def _glb(ctx: _Context, out: Path, result: ExportResult) -> None:
     people = [(p, ctx.skeleton(p), names) for p in ctx.run.people]
     t0 = min(int(p.timestamp_ns[0]) for p in ctx.run.people)
     result.files.append(write_glb(out, people, ctx.body, A, t0, ctx.options.influences))
-    result.notes.append(f"{len(people)} person(s) in one scene, {ctx.options.influences} skin influences per vertex")
+    result.notes.append(
+        f"{len(people)} person(s) in one scene, {ctx.options.influences} skin influences per vertex"
+    )
 
 
 def _input_recording(run: RunTracks) -> Path | None:
@@ -174,8 +205,9 @@ def _mcap(ctx: _Context, out: Path, result: ExportResult) -> None:
         result.notes.append(f"no camera transforms: the run's recording {recording} is not there")
     if ctx.options.with_input and (recording is None or not recording.is_file()):
         raise InputError(f"{ctx.run.path}: --with-input needs the run's recording ({recording}), not found")
-    counts = write_scene_mcap(out, list(ctx.run.people), ctx.body, bones, cameras,
-                              recording if ctx.options.with_input else None)
+    counts = write_scene_mcap(
+        out, list(ctx.run.people), ctx.body, bones, cameras, recording if ctx.options.with_input else None
+    )
     result.files.append(out)
     result.notes.append("messages: " + ", ".join(f"{t} {n}" for t, n in sorted(counts.items())))
 
@@ -194,12 +226,24 @@ def _opensim(ctx: _Context, out: Path, result: ExportResult) -> None:
         result.notes += notes
 
 
-_WRITERS: dict[str, Callable] = {"trc": _markers("trc"), "c3d": _markers("c3d"), "amass": _amass, "bvh": _bvh,
-                                 "glb": _glb, "mcap": _mcap, "opensim": _opensim}
+_WRITERS: dict[str, Callable] = {
+    "trc": _markers("trc"),
+    "c3d": _markers("c3d"),
+    "amass": _amass,
+    "bvh": _bvh,
+    "glb": _glb,
+    "mcap": _mcap,
+    "opensim": _opensim,
+}
 
 
-def export_run(run_dir: str | Path, fmt: str, out: str | Path | None = None,
-               options: ExportOptions | None = None, run: RunTracks | None = None) -> ExportResult:
+def export_run(
+    run_dir: str | Path,
+    fmt: str,
+    out: str | Path | None = None,
+    options: ExportOptions | None = None,
+    run: RunTracks | None = None,
+) -> ExportResult:
     """Write the run's tracks (``RUN_DIR/tracks.parquet``, or that file) as ``fmt`` to ``out``
     (default: beside the tracks, ``tracks.<ext>``; ``opensim``: the folder ``opensim/``).
     ``run``: the tracks already read (several formats from one read)."""
@@ -210,8 +254,12 @@ def export_run(run_dir: str | Path, fmt: str, out: str | Path | None = None,
     return _export(_Context(run, options), fmt, out)
 
 
-def export_formats(run_dir: str | Path, formats: list[str], out_dir: str | Path | None = None,
-                   options: ExportOptions | None = None) -> list[ExportResult]:
+def export_formats(
+    run_dir: str | Path,
+    formats: list[str],
+    out_dir: str | Path | None = None,
+    options: ExportOptions | None = None,
+) -> list[ExportResult]:
     """Every format of ``formats`` from one read of the tracks (and one load of the body model), each
     to its default name in ``out_dir`` (default: beside the tracks)."""
     options = options or ExportOptions()
@@ -228,6 +276,8 @@ def _export(ctx: _Context, fmt: str, out: str | Path | None) -> ExportResult:
         raise ConfigError(f"--to {fmt!r}: choose one of {', '.join(FORMATS)}")
     if ctx.options.influences not in (4, 8):
         raise ConfigError(f"--influences {ctx.options.influences}: 4 or 8")
+    if ctx.options.bone_lengths not in ("median", "per-frame"):
+        raise ConfigError(f"--bone-lengths {ctx.options.bone_lengths!r}: median or per-frame")
     path = Path(out) if out is not None else default_path(ctx.run, fmt)
     if fmt != "opensim":
         path.parent.mkdir(parents=True, exist_ok=True)

@@ -25,8 +25,14 @@ def amass_arrays(track: PersonTrack, body, A: np.ndarray) -> dict[str, np.ndarra
     betas = np.median(track.shape, axis=0)
     n = track.num_frames
     joints, _ = posed(body, track.global_orient, track.body_pose, track.shape, track.transl, vertices=False)
-    rest, _ = posed(body, np.zeros((1, 3)), np.zeros((1,) + track.body_pose.shape[1:]), betas[None],
-                    np.zeros((1, 3)), vertices=False)
+    rest, _ = posed(
+        body,
+        np.zeros((1, 3)),
+        np.zeros((1,) + track.body_pose.shape[1:]),
+        betas[None],
+        np.zeros((1, 3)),
+        vertices=False,
+    )
     # smplx/Anny pose the root joint at rest_root + trans after rotating about it
     trans = joints[:, 0] @ A.T - rest[0, 0]
     root = Rotation.from_matrix(A @ Rotation.from_rotvec(track.global_orient).as_matrix()).as_rotvec()

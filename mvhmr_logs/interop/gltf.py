@@ -23,8 +23,14 @@ from mvhmr_logs.interop.tracks import PersonTrack
 
 # one colour per person (RGB 0..1), the order Rerun's and Foxglove's exports use too
 PERSON_COLOURS = (
-    (0.90, 0.35, 0.25), (0.25, 0.55, 0.90), (0.30, 0.75, 0.35), (0.90, 0.70, 0.20),
-    (0.65, 0.40, 0.85), (0.20, 0.75, 0.75), (0.85, 0.45, 0.65), (0.55, 0.55, 0.55),
+    (0.90, 0.35, 0.25),
+    (0.25, 0.55, 0.90),
+    (0.30, 0.75, 0.35),
+    (0.90, 0.70, 0.20),
+    (0.65, 0.40, 0.85),
+    (0.20, 0.75, 0.75),
+    (0.85, 0.45, 0.65),
+    (0.55, 0.55, 0.55),
 )
 
 
@@ -48,8 +54,9 @@ class _Blob:
     def __init__(self, gltf) -> None:
         self.gltf, self.data = gltf, bytearray()
 
-    def add(self, array: np.ndarray, component: int, kind: str, target: int | None = None,
-            minmax: bool = False) -> int:
+    def add(
+        self, array: np.ndarray, component: int, kind: str, target: int | None = None, minmax: bool = False
+    ) -> int:
         import pygltflib as g
 
         raw = np.ascontiguousarray(array).tobytes()
@@ -59,16 +66,23 @@ class _Blob:
         self.data += raw
         self.gltf.bufferViews.append(view)
         flat = np.asarray(array).reshape(len(array), -1)
-        acc = g.Accessor(bufferView=len(self.gltf.bufferViews) - 1, componentType=component,
-                         count=len(array), type=kind)
+        acc = g.Accessor(
+            bufferView=len(self.gltf.bufferViews) - 1, componentType=component, count=len(array), type=kind
+        )
         if minmax:
             acc.min, acc.max = flat.min(0).tolist(), flat.max(0).tolist()
         self.gltf.accessors.append(acc)
         return len(self.gltf.accessors) - 1
 
 
-def write_glb(path: Path, people: list[tuple[PersonTrack, Skeleton, tuple[str, ...]]], body, A: np.ndarray,
-              t0_ns: int, max_influences: int = 4) -> Path:
+def write_glb(
+    path: Path,
+    people: list[tuple[PersonTrack, Skeleton, tuple[str, ...]]],
+    body,
+    A: np.ndarray,
+    t0_ns: int,
+    max_influences: int = 4,
+) -> Path:
     """Write every person (``(track, skeleton of its median shape, joint names)``) into one GLB scene;
     ``A`` the frame of reference → Y-up rotation, ``t0_ns`` the time of the animation's zero."""
     import pygltflib as g
@@ -84,16 +98,29 @@ def write_glb(path: Path, people: list[tuple[PersonTrack, Skeleton, tuple[str, .
         base = len(gltf.nodes)
         off = skel.offsets()
         for j, name in enumerate(names):
-            gltf.nodes.append(g.Node(name=f"person{pid}_{name}", translation=off[j].tolist(),
-                                     children=[base + c for c in skel.children(j)]))
+            gltf.nodes.append(
+                g.Node(
+                    name=f"person{pid}_{name}",
+                    translation=off[j].tolist(),
+                    children=[base + c for c in skel.children(j)],
+                )
+            )
         ibm = np.tile(np.eye(4, dtype=np.float32), (len(names), 1, 1))
         ibm[:, :3, 3] = -skel.rest_joints
         ibm_acc = blob.add(ibm.transpose(0, 2, 1).reshape(-1, 16), f32, "MAT4")  # column-major
-        gltf.skins.append(g.Skin(name=f"person{pid}", joints=list(range(base, base + len(names))),
-                                 skeleton=base, inverseBindMatrices=ibm_acc))
+        gltf.skins.append(
+            g.Skin(
+                name=f"person{pid}",
+                joints=list(range(base, base + len(names))),
+                skeleton=base,
+                inverseBindMatrices=ibm_acc,
+            )
+        )
         joints_idx, weights = limit_influences(skel.skin_weights, max_influences)
         attrs = g.Attributes(
-            POSITION=blob.add(skel.rest_vertices.astype(np.float32), f32, "VEC3", g.ARRAY_BUFFER, minmax=True),
+            POSITION=blob.add(
+                skel.rest_vertices.astype(np.float32), f32, "VEC3", g.ARRAY_BUFFER, minmax=True
+            ),
             JOINTS_0=blob.add(joints_idx[:, :4], u16, "VEC4", g.ARRAY_BUFFER),
             WEIGHTS_0=blob.add(weights[:, :4], f32, "VEC4", g.ARRAY_BUFFER),
         )
@@ -102,13 +129,24 @@ def write_glb(path: Path, people: list[tuple[PersonTrack, Skeleton, tuple[str, .
             attrs.WEIGHTS_1 = blob.add(weights[:, 4:], f32, "VEC4", g.ARRAY_BUFFER)
         faces = blob.add(skel.faces.astype(np.uint32).reshape(-1), u32, "SCALAR", g.ELEMENT_ARRAY_BUFFER)
         r, gr, b = person_colour(k)
-        gltf.materials.append(g.Material(
-            name=f"person{pid}", doubleSided=True,
-            pbrMetallicRoughness=g.PbrMetallicRoughness(baseColorFactor=[r, gr, b, 1.0], metallicFactor=0.0,
-                                                        roughnessFactor=0.8)))
-        gltf.meshes.append(g.Mesh(name=f"person{pid}", primitives=[g.Primitive(
-            attributes=attrs, indices=faces, material=len(gltf.materials) - 1)]))
-        gltf.nodes.append(g.Node(name=f"person{pid}_body", mesh=len(gltf.meshes) - 1, skin=len(gltf.skins) - 1))
+        gltf.materials.append(
+            g.Material(
+                name=f"person{pid}",
+                doubleSided=True,
+                pbrMetallicRoughness=g.PbrMetallicRoughness(
+                    baseColorFactor=[r, gr, b, 1.0], metallicFactor=0.0, roughnessFactor=0.8
+                ),
+            )
+        )
+        gltf.meshes.append(
+            g.Mesh(
+                name=f"person{pid}",
+                primitives=[g.Primitive(attributes=attrs, indices=faces, material=len(gltf.materials) - 1)],
+            )
+        )
+        gltf.nodes.append(
+            g.Node(name=f"person{pid}_body", mesh=len(gltf.meshes) - 1, skin=len(gltf.skins) - 1)
+        )
         gltf.scenes[0].nodes += [base, len(gltf.nodes) - 1]
 
         # animation: root translation (its joint's world position) and every joint's local rotation
@@ -117,18 +155,35 @@ def write_glb(path: Path, people: list[tuple[PersonTrack, Skeleton, tuple[str, .
         jpos, _ = posed(body, track.global_orient, track.body_pose, track.shape, track.transl, vertices=False)
         times = ((track.timestamp_ns - t0_ns) / 1e9).astype(np.float32)
         t_acc = blob.add(times, f32, "SCALAR", minmax=True)
-        samplers = [g.AnimationSampler(input=t_acc, output=blob.add((jpos[:, 0] @ A.T).astype(np.float32), f32,
-                                                                    "VEC3"), interpolation="LINEAR")]
-        channels = [g.AnimationChannel(sampler=0, target=g.AnimationChannelTarget(node=base, path="translation"))]
-        quats = Rotation.from_matrix(local.reshape(-1, 3, 3)).as_quat().reshape(track.num_frames, -1, 4)  # xyzw
+        samplers = [
+            g.AnimationSampler(
+                input=t_acc,
+                output=blob.add((jpos[:, 0] @ A.T).astype(np.float32), f32, "VEC3"),
+                interpolation="LINEAR",
+            )
+        ]
+        channels = [
+            g.AnimationChannel(sampler=0, target=g.AnimationChannelTarget(node=base, path="translation"))
+        ]
+        quats = (
+            Rotation.from_matrix(local.reshape(-1, 3, 3)).as_quat().reshape(track.num_frames, -1, 4)
+        )  # xyzw
         for i in range(1, len(quats)):  # one hemisphere from key to key, so LINEAR takes the short way
             flip = (quats[i] * quats[i - 1]).sum(-1) < 0
             quats[i, flip] *= -1
         for j in range(len(names)):
-            samplers.append(g.AnimationSampler(input=t_acc, output=blob.add(quats[:, j].astype(np.float32), f32,
-                                                                            "VEC4"), interpolation="LINEAR"))
-            channels.append(g.AnimationChannel(sampler=len(samplers) - 1,
-                                               target=g.AnimationChannelTarget(node=base + j, path="rotation")))
+            samplers.append(
+                g.AnimationSampler(
+                    input=t_acc,
+                    output=blob.add(quats[:, j].astype(np.float32), f32, "VEC4"),
+                    interpolation="LINEAR",
+                )
+            )
+            channels.append(
+                g.AnimationChannel(
+                    sampler=len(samplers) - 1, target=g.AnimationChannelTarget(node=base + j, path="rotation")
+                )
+            )
         gltf.animations.append(g.Animation(name=f"person{pid}", samplers=samplers, channels=channels))
     gltf.buffers = [g.Buffer(byteLength=len(blob.data))]
     gltf.set_binary_blob(bytes(blob.data))

@@ -36,8 +36,7 @@ def write_trc(path: Path, names: tuple[str, ...], track: PersonTrack, A: np.ndar
     ]
     times = track.times_s()
     body = [
-        f"{i + 1}\t{times[i]:.6f}\t" + "\t".join(f"{v:.6f}" for v in pts[i].reshape(-1))
-        for i in range(n)
+        f"{i + 1}\t{times[i]:.6f}\t" + "\t".join(f"{v:.6f}" for v in pts[i].reshape(-1)) for i in range(n)
     ]
     path.write_text("\n".join(head + body) + "\n")
     return path

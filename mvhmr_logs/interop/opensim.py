@@ -47,8 +47,10 @@ def mapped_markers(joint_names: tuple[str, ...], track: PersonTrack) -> tuple[tu
     missing = sorted({n for src in mapping.values() for n in src if n not in joint_names})
     if missing:
         raise InputError(f"the tracks lack the point(s) {', '.join(missing)} the OpenSim markers need")
-    pts = np.stack([np.mean([track.joints3d[:, joint_names.index(n)] for n in src], axis=0)
-                    for src in mapping.values()], axis=1)
+    pts = np.stack(
+        [np.mean([track.joints3d[:, joint_names.index(n)] for n in src], axis=0) for src in mapping.values()],
+        axis=1,
+    )
     return tuple(mapping), replace(track, joints3d=pts)
 
 
@@ -65,18 +67,25 @@ def _mirror_right_hip(marker_set) -> None:
         right.set_location(osim.Vec3(*mirrored.tolist()))
 
 
+def read_storage(path: Path) -> tuple[list[str], np.ndarray]:
+    """Column names and rows of an OpenSim Storage file (``.mot``, ``.sto``)."""
+    lines = Path(path).read_text().splitlines()
+    start = next(i for i, line in enumerate(lines) if line.strip().lower() == "endheader") + 1
+    names = lines[start].split()
+    rows = np.array([[float(v) for v in line.split()] for line in lines[start + 1 :] if line.strip()])
+    return names, rows
+
+
 def _errors(sto: Path) -> tuple[float, float]:
     """Mean and largest per-frame marker RMS error (m) of OpenSim's ``_ik_marker_errors.sto``."""
-    lines = sto.read_text().splitlines()
-    start = next(i for i, line in enumerate(lines) if line.strip() == "endheader") + 1
-    head = lines[start].split("\t")
-    col = head.index("marker_error_RMS")
-    rms = np.array([float(line.split("\t")[col]) for line in lines[start + 1:] if line.strip()])
+    names, rows = read_storage(sto)
+    rms = rows[:, names.index("marker_error_RMS")]
     return float(rms.mean()), float(rms.max())
 
 
-def run_opensim(folder: Path, joint_names: tuple[str, ...], track: PersonTrack,
-                A: np.ndarray) -> tuple[list[Path], list[str]]:
+def run_opensim(
+    folder: Path, joint_names: tuple[str, ...], track: PersonTrack, A: np.ndarray
+) -> tuple[list[Path], list[str]]:
     """Scale the model to one person's markers and run IK; ``A`` the frame of reference → Y-up
     rotation. Returns the files written and one-line notes."""
     try:
@@ -139,12 +148,15 @@ def run_opensim(folder: Path, joint_names: tuple[str, ...], track: PersonTrack,
         raise InputError(f"{trc}: OpenSim's inverse kinematics failed")
     errors = next(folder.glob("*_ik_marker_errors.sto"), None)
     out = [trc, scaled_file, mot]
-    notes = [f"OpenSim {osim.__version__}, Pose2Sim's {files['model']} (BSD-3-Clause) scaled to {len(names)} markers"]
+    model = files["model"]
+    notes = [f"OpenSim {osim.__version__}, Pose2Sim's {model} (BSD-3-Clause) scaled to {len(names)} markers"]
     if errors is not None:
         final = folder / "ik_marker_errors.sto"
         shutil.move(errors, final)
         mean, worst = _errors(final)
         out.append(final)
-        notes.append(f"IK marker RMS error {mean * 1000:.1f} mm mean over {markers.num_frames} frames, "
-                     f"{worst * 1000:.1f} mm at most")
+        notes.append(
+            f"IK marker RMS error {mean * 1000:.1f} mm mean over {markers.num_frames} frames, "
+            f"{worst * 1000:.1f} mm at most"
+        )
     return out, notes

@@ -62,14 +62,21 @@ def camera_transforms(cameras: dict, parent: str, stamp_ns: int):
         t = np.asarray(cam.t_world_to_cam, dtype=np.float64)
         centre = -R.T @ t
         x, y, z, w = Rotation.from_matrix(R.T).as_quat()
-        out.transforms.append(FrameTransform(
-            timestamp=_time(stamp_ns), parent_frame_id=parent, child_frame_id=cam.frame_id or name,
-            translation=Vector3(x=centre[0], y=centre[1], z=centre[2]),
-            rotation=Quaternion(x=x, y=y, z=z, w=w)))
+        out.transforms.append(
+            FrameTransform(
+                timestamp=_time(stamp_ns),
+                parent_frame_id=parent,
+                child_frame_id=cam.frame_id or name,
+                translation=Vector3(x=centre[0], y=centre[1], z=centre[2]),
+                rotation=Quaternion(x=x, y=y, z=z, w=w),
+            )
+        )
     return out
 
 
-def scene_updates(people: list[PersonTrack], body, bones: list[tuple[int, int]]) -> Iterator[tuple[int, bytes]]:
+def scene_updates(
+    people: list[PersonTrack], body, bones: list[tuple[int, int]]
+) -> Iterator[tuple[int, bytes]]:
     """``(timestamp_ns, serialised foxglove.SceneUpdate)`` per frame set, in time order."""
     from foxglove_schemas_protobuf.Color_pb2 import Color
     from foxglove_schemas_protobuf.LinePrimitive_pb2 import LinePrimitive
@@ -91,20 +98,34 @@ def scene_updates(people: list[PersonTrack], body, bones: list[tuple[int, int]])
             i = rows[p.person_id].get(stamp)
             eid = f"person{p.person_id}"
             if i is None:
-                update.deletions.append(SceneEntityDeletion(timestamp=_time(stamp), id=eid,
-                                                            type=SceneEntityDeletion.MATCHING_ID))
+                update.deletions.append(
+                    SceneEntityDeletion(timestamp=_time(stamp), id=eid, type=SceneEntityDeletion.MATCHING_ID)
+                )
                 continue
             r, g, b = person_colour(k)
             joints, verts = cache[p.person_id]
-            mesh = TriangleListPrimitive(points=_points(verts[i]), color=Color(r=r, g=g, b=b, a=0.85),
-                                         indices=faces)
+            mesh = TriangleListPrimitive(
+                points=_points(verts[i]), color=Color(r=r, g=g, b=b, a=0.85), indices=faces
+            )
             mesh.pose.orientation.w = 1.0
             seg = np.asarray([joints[i][a] for pair in bones for a in pair])
-            line = LinePrimitive(type=LinePrimitive.LINE_LIST, thickness=4.0, scale_invariant=True,
-                                 points=_points(seg), color=Color(r=r * 0.6, g=g * 0.6, b=b * 0.6, a=1.0))
+            line = LinePrimitive(
+                type=LinePrimitive.LINE_LIST,
+                thickness=4.0,
+                scale_invariant=True,
+                points=_points(seg),
+                color=Color(r=r * 0.6, g=g * 0.6, b=b * 0.6, a=1.0),
+            )
             line.pose.orientation.w = 1.0
-            update.entities.append(SceneEntity(timestamp=_time(stamp), frame_id=p.frame_of_reference, id=eid,
-                                               triangles=[mesh], lines=[line]))
+            update.entities.append(
+                SceneEntity(
+                    timestamp=_time(stamp),
+                    frame_id=p.frame_of_reference,
+                    id=eid,
+                    triangles=[mesh],
+                    lines=[line],
+                )
+            )
         yield stamp, update.SerializeToString()
 
 
@@ -117,8 +138,14 @@ def _input_messages(path: Path) -> Iterator[tuple[int, int, object, object, byte
             yield message.log_time, 1, schema, channel, message.data, message.publish_time
 
 
-def write_scene_mcap(path: Path, people: list[PersonTrack], body, bones: list[tuple[int, int]],
-                     cameras: dict, input_path: Path | None = None) -> dict[str, int]:
+def write_scene_mcap(
+    path: Path,
+    people: list[PersonTrack],
+    body,
+    bones: list[tuple[int, int]],
+    cameras: dict,
+    input_path: Path | None = None,
+) -> dict[str, int]:
     """Write the scene (and with ``input_path``, that recording's messages) to ``path``; returns the
     messages written per topic."""
     from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
@@ -133,20 +160,24 @@ def write_scene_mcap(path: Path, people: list[PersonTrack], body, bones: list[tu
     with open(path, "wb") as fh:
         writer = Writer(fh, compression=CompressionType.ZSTD)
         writer.start(profile="", library="mvhmr-logs export")
-        scene_channel = writer.register_channel(BODIES_TOPIC, MessageEncoding.Protobuf,
-                                                register_schema(writer, SceneUpdate))
+        scene_channel = writer.register_channel(
+            BODIES_TOPIC, MessageEncoding.Protobuf, register_schema(writer, SceneUpdate)
+        )
         first = min(int(p.timestamp_ns[0]) for p in people)
         ours: list[tuple[int, int, object, object, bytes, int]] = []
         tf = camera_transforms(cameras, people[0].frame_of_reference, first)
         if tf.transforms:
-            tf_channel = writer.register_channel(CAMERAS_TOPIC, MessageEncoding.Protobuf,
-                                                 register_schema(writer, FrameTransforms))
+            tf_channel = writer.register_channel(
+                CAMERAS_TOPIC, MessageEncoding.Protobuf, register_schema(writer, FrameTransforms)
+            )
             ours.append((first, 0, None, tf_channel, tf.SerializeToString(), first))
         ours += [(t, 0, None, scene_channel, data, t) for t, data in scene_updates(people, body, bones)]
         schemas: dict[int, int] = {}
         channels: dict[int, int] = {}
         stream = _input_messages(Path(input_path)) if input_path is not None else iter(())
-        for log_time, src, schema, channel, data, publish in heapq.merge(ours, stream, key=lambda m: (m[0], m[1])):
+        for log_time, src, schema, channel, data, publish in heapq.merge(
+            ours, stream, key=lambda m: (m[0], m[1])
+        ):
             if src == 0:  # one of ours: channel is already our id
                 writer.add_message(channel, log_time=log_time, data=data, publish_time=publish)
                 topic = BODIES_TOPIC if channel == scene_channel else CAMERAS_TOPIC
@@ -155,10 +186,13 @@ def write_scene_mcap(path: Path, people: list[PersonTrack], body, bones: list[tu
                     sid = 0
                     if schema is not None:
                         if schema.id not in schemas:
-                            schemas[schema.id] = writer.register_schema(schema.name, schema.encoding, schema.data)
+                            schemas[schema.id] = writer.register_schema(
+                                schema.name, schema.encoding, schema.data
+                            )
                         sid = schemas[schema.id]
-                    channels[channel.id] = writer.register_channel(channel.topic, channel.message_encoding, sid,
-                                                                   dict(channel.metadata))
+                    channels[channel.id] = writer.register_channel(
+                        channel.topic, channel.message_encoding, sid, dict(channel.metadata)
+                    )
                 writer.add_message(channels[channel.id], log_time=log_time, data=data, publish_time=publish)
                 topic = channel.topic
             counts[topic] = counts.get(topic, 0) + 1

@@ -66,8 +66,11 @@ def load_body(run_config: dict[str, Any], body_model: str, shape_dim: int, smpl_
 def rig_of(body) -> tuple[tuple[str, ...], np.ndarray, np.ndarray]:
     """``(names, parents, skin_weights [V, J+1])`` of a body model."""
     if body.name == "anny":
-        return ("root",) + tuple(body.body_pose_joint_names), np.asarray(body.group_parent), \
-            body.skin_weights.cpu().numpy().astype(np.float64)
+        return (
+            ("root",) + tuple(body.body_pose_joint_names),
+            np.asarray(body.group_parent),
+            body.skin_weights.cpu().numpy().astype(np.float64),
+        )
     if body.name == "smpl":
         from mvhmr_logs.body.smpl import SMPL_JOINT_NAMES
 
@@ -82,18 +85,32 @@ def skeleton_of(body, shape: np.ndarray) -> Skeleton:
     """The rig of ``body`` at one ``shape`` [S] (its rest joints and mesh from the model's forward)."""
     names, parents, weights = rig_of(body)
     params = body.zero_params(1)
-    out = body(params["global_orient"], params["body_pose"], torch.as_tensor(shape, dtype=torch.float32)[None],
-               params["transl"])
+    out = body(
+        params["global_orient"],
+        params["body_pose"],
+        torch.as_tensor(shape, dtype=torch.float32)[None],
+        params["transl"],
+    )
     return Skeleton(
-        names=names, parents=parents,
-        rest_joints=out.joints[0].double().numpy(), rest_vertices=out.vertices[0].double().numpy(),
-        faces=body.faces.cpu().numpy().astype(np.int64), skin_weights=weights,
+        names=names,
+        parents=parents,
+        rest_joints=out.joints[0].double().numpy(),
+        rest_vertices=out.vertices[0].double().numpy(),
+        faces=body.faces.cpu().numpy().astype(np.int64),
+        skin_weights=weights,
     )
 
 
 @torch.no_grad()
-def posed(body, global_orient: np.ndarray, body_pose: np.ndarray, shape: np.ndarray, transl: np.ndarray,
-          vertices: bool = True, batch: int = 64) -> tuple[np.ndarray, np.ndarray | None]:
+def posed(
+    body,
+    global_orient: np.ndarray,
+    body_pose: np.ndarray,
+    shape: np.ndarray,
+    transl: np.ndarray,
+    vertices: bool = True,
+    batch: int = 64,
+) -> tuple[np.ndarray, np.ndarray | None]:
     """The body model's own forward over ``N`` rows (axis-angle ``[N, 3]``, ``[N, J, 3]``, shape
     ``[N, S]``, transl ``[N, 3]``): joints ``[N, J+1, 3]`` and (with ``vertices``) ``[N, V, 3]``,
     float64, in the rows' frame."""
@@ -101,11 +118,17 @@ def posed(body, global_orient: np.ndarray, body_pose: np.ndarray, shape: np.ndar
     for s in range(0, len(global_orient), batch):
         sl = slice(s, s + batch)
 
-        def f32(a: np.ndarray) -> torch.Tensor:
+        def f32(a: np.ndarray, sl: slice = sl) -> torch.Tensor:
             return torch.as_tensor(np.ascontiguousarray(a[sl]), dtype=torch.float32)
 
-        out = body(f32(global_orient), f32(body_pose), f32(shape), f32(transl), rotation="axis_angle",
-                   vertex_ids=None if vertices else ())
+        out = body(
+            f32(global_orient),
+            f32(body_pose),
+            f32(shape),
+            f32(transl),
+            rotation="axis_angle",
+            vertex_ids=None if vertices else (),
+        )
         joints.append(out.joints.double().numpy())
         if vertices:
             verts.append(out.vertices.double().numpy())
@@ -120,7 +143,9 @@ def rotation_matrices(global_orient: np.ndarray, body_pose: np.ndarray) -> np.nd
     return Rotation.from_rotvec(aa.reshape(-1, 3)).as_matrix().reshape(*aa.shape[:2], 3, 3)
 
 
-def forward_kinematics(skeleton: Skeleton, local: np.ndarray, root: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def forward_kinematics(
+    skeleton: Skeleton, local: np.ndarray, root: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """World rotations ``[N, J+1, 3, 3]`` and positions ``[N, J+1, 3]`` from local rotations
     ``[N, J+1, 3, 3]`` and the root joint's positions ``[N, 3]``."""
     G = np.empty_like(local)

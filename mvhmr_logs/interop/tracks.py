@@ -19,8 +19,16 @@ import pyarrow.parquet as pq
 from mvhmr_logs.errors import InputError
 
 REQUIRED_COLUMNS = (
-    "frame_index", "timestamp_ns", "person_id", "body_model", "frame_of_reference",
-    "global_orient", "body_pose", "shape", "transl", "joints3d",
+    "frame_index",
+    "timestamp_ns",
+    "person_id",
+    "body_model",
+    "frame_of_reference",
+    "global_orient",
+    "body_pose",
+    "shape",
+    "transl",
+    "joints3d",
 )
 GAP_FACTOR = 1.5  # an interval longer than this many median intervals is a gap (as ``smooth`` says)
 
@@ -113,16 +121,12 @@ def _meta(table: pa.Table, key: str, default: Any) -> Any:
 
 
 def load_run(run_dir: str | Path, person: int | None = None, smoothed: bool = False) -> RunTracks:
-    """Read a run's tracks (``--smoothed``: ``tracks.smoothed.parquet`` when present, else the tracks
-    smoothed here with ``smooth``'s defaults), keep ``person`` only when given."""
+    """Read a run's tracks (``smoothed``: ``tracks.smoothed.parquet``, which ``mvhmr-logs smooth``
+    writes), keep ``person`` only when given."""
     path = tracks_path(run_dir, smoothed)
-    if smoothed and not path.is_file() and tracks_path(run_dir).is_file():
-        from mvhmr_logs.export.smoothing import smooth_tracks
-
-        path = tracks_path(run_dir)
-        table, _ = smooth_tracks(read_table(path))
-    else:
-        table = read_table(path)
+    if smoothed and not path.is_file():
+        raise InputError(f"{path}: no smoothed tracks; run `mvhmr-logs smooth {tracks_path(run_dir)}` first")
+    table = read_table(path)
     joint_names = tuple(_meta(table, "joint_names", ()))
     cols = {name: table.column(name).to_pylist() for name in REQUIRED_COLUMNS}
     persons = np.asarray(cols["person_id"], dtype=np.int64)
@@ -138,30 +142,44 @@ def load_run(run_dir: str | Path, person: int | None = None, smoothed: bool = Fa
         if len(models) > 1:
             raise InputError(f"{path}: person {pid} mixes body models {sorted(models)}")
         if len(refs) > 1:
-            raise InputError(f"{path}: person {pid}'s rows are in several frames of reference ({sorted(refs)}); "
-                             "export needs one (a calibrated run's world)")
+            raise InputError(
+                f"{path}: person {pid}'s rows are in several frames of reference ({sorted(refs)}); "
+                "export needs one (a calibrated run's world)"
+            )
 
         def arr(name: str, index: np.ndarray = idx) -> np.ndarray:
             return np.asarray([cols[name][i] for i in index], dtype=np.float64)
 
         joints = arr("joints3d")
         if joint_names and joints.shape[1] != len(joint_names):
-            raise InputError(f"{path}: joints3d holds {joints.shape[1]} points, joint_names {len(joint_names)}")
-        people.append(PersonTrack(
-            person_id=int(pid), body_model=models.pop(), frame_of_reference=refs.pop(),
-            frame_index=np.asarray([cols["frame_index"][i] for i in idx], dtype=np.int64),
-            timestamp_ns=np.asarray([cols["timestamp_ns"][i] for i in idx], dtype=np.int64),
-            global_orient=arr("global_orient"), body_pose=arr("body_pose").reshape(len(idx), -1, 3),
-            shape=arr("shape"), transl=arr("transl"), joints3d=joints,
-            filled=np.zeros(len(idx), dtype=bool),
-        ))
+            raise InputError(
+                f"{path}: joints3d holds {joints.shape[1]} points, joint_names {len(joint_names)}"
+            )
+        people.append(
+            PersonTrack(
+                person_id=int(pid),
+                body_model=models.pop(),
+                frame_of_reference=refs.pop(),
+                frame_index=np.asarray([cols["frame_index"][i] for i in idx], dtype=np.int64),
+                timestamp_ns=np.asarray([cols["timestamp_ns"][i] for i in idx], dtype=np.int64),
+                global_orient=arr("global_orient"),
+                body_pose=arr("body_pose").reshape(len(idx), -1, 3),
+                shape=arr("shape"),
+                transl=arr("transl"),
+                joints3d=joints,
+                filled=np.zeros(len(idx), dtype=bool),
+            )
+        )
     if len({p.body_model for p in people}) > 1:
         raise InputError(f"{path}: the people use different body models")
     return RunTracks(
-        path=path, people=tuple(people), joint_names=joint_names,
+        path=path,
+        people=tuple(people),
+        joint_names=joint_names,
         body_pose_joint_names=tuple(_meta(table, "body_pose_joint_names", ())),
         shape_names=tuple(_meta(table, "shape_names", ())),
-        config=_meta(table, "config", {}), source=_meta(table, "source", {}),
+        config=_meta(table, "config", {}),
+        source=_meta(table, "source", {}),
     )
 
 
@@ -179,8 +197,10 @@ class GapReport:
     def summary(self) -> str:
         if not self.gaps:
             return f"person {self.person_id}: no gaps"
-        return (f"person {self.person_id}: {self.gaps} gap(s) filled with {self.filled_rows} interpolated "
-                "frame(s)")
+        return (
+            f"person {self.person_id}: {self.gaps} gap(s) filled with {self.filled_rows} interpolated "
+            "frame(s)"
+        )
 
 
 def _slerp_axis_angle(a: np.ndarray, b: np.ndarray, w: np.ndarray) -> np.ndarray:
@@ -204,13 +224,24 @@ def fill_gaps(track: PersonTrack) -> tuple[PersonTrack, GapReport]:
     gaps = np.nonzero(steps > GAP_FACTOR * dt)[0]
     if len(gaps) == 0:
         return track, GapReport(track.person_id, 0, 0)
-    pieces: dict[str, list[np.ndarray]] = {k: [] for k in (
-        "frame_index", "timestamp_ns", "global_orient", "body_pose", "shape", "transl", "joints3d", "filled")}
+    pieces: dict[str, list[np.ndarray]] = {
+        k: []
+        for k in (
+            "frame_index",
+            "timestamp_ns",
+            "global_orient",
+            "body_pose",
+            "shape",
+            "transl",
+            "joints3d",
+            "filled",
+        )
+    }
     start = 0
     filled = 0
     for g in list(gaps) + [track.num_frames - 1]:
         for k in pieces:
-            pieces[k].append(getattr(track, k)[start:g + 1])
+            pieces[k].append(getattr(track, k)[start : g + 1])
         start = g + 1
         if g == track.num_frames - 1:
             break
@@ -219,8 +250,12 @@ def fill_gaps(track: PersonTrack) -> tuple[PersonTrack, GapReport]:
             continue
         w = np.arange(1, n_new + 1) / (n_new + 1)
         a, b = g, g + 1
-        lerp = {k: getattr(track, k)[a] + w.reshape(-1, *([1] * getattr(track, k)[a].ndim))
-                * (getattr(track, k)[b] - getattr(track, k)[a]) for k in ("shape", "transl", "joints3d")}
+        lerp = {
+            k: getattr(track, k)[a]
+            + w.reshape(-1, *([1] * getattr(track, k)[a].ndim))
+            * (getattr(track, k)[b] - getattr(track, k)[a])
+            for k in ("shape", "transl", "joints3d")
+        }
         pieces["shape"].append(lerp["shape"])
         pieces["transl"].append(lerp["transl"])
         pieces["joints3d"].append(lerp["joints3d"])
