@@ -17,7 +17,11 @@ from __future__ import annotations
 
 import importlib.util
 import json
+import os
 import shutil
+import sys
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -67,6 +71,20 @@ def _mirror_right_hip(marker_set) -> None:
         right.set_location(osim.Vec3(*mirrored.tolist()))
 
 
+@contextmanager
+def _stdout_to_stderr() -> Iterator[None]:
+    """File descriptor 1 (what C++ prints) on stderr for the block."""
+    sys.stdout.flush()
+    saved = os.dup(1)
+    try:
+        os.dup2(2, 1)
+        yield
+    finally:
+        sys.stdout.flush()
+        os.dup2(saved, 1)
+        os.close(saved)
+
+
 def read_storage(path: Path) -> tuple[list[str], np.ndarray]:
     """Column names and rows of an OpenSim Storage file (``.mot``, ``.sto``)."""
     lines = Path(path).read_text().splitlines()
@@ -101,6 +119,7 @@ def run_opensim(
     geometry = setup / "Geometry"
     if geometry.is_dir():
         osim.ModelVisualizer.addDirToGeometrySearchPaths(str(geometry))
+    osim.Logger.removeFileSink()  # else OpenSim writes opensim.log into the working directory
     osim.Logger.setLevelString("error")
 
     # OpenSim resolves a set-up's file names against the set-up file's folder: work beside the outputs
@@ -141,7 +160,8 @@ def run_opensim(
     ik.setOutputMotionFileName(str(mot))
     ik.set_report_errors(True)
     ik.setResultsDir(str(folder))
-    ok = ik.run()
+    with _stdout_to_stderr():  # the tool prints the model's summary on stdout, where export lists files
+        ok = ik.run()
     for path in scratch.values():
         path.unlink(missing_ok=True)
     if not ok or not mot.is_file():
