@@ -445,3 +445,27 @@ def test_opensim_scales_and_runs_ik(tmp_path: Path, anny_body) -> None:
     assert rows.shape[0] == 10 and "knee_angle_r" in cols
     rms = float(re.search(r"RMS error ([\d.]+) mm mean", " ".join(result.notes)).group(1))
     assert rms < 40.0  # the body model's joints are not the model's markers, but they are close
+
+
+@pytest.mark.slow
+def test_an_interrupted_and_a_resumed_run_export(tmp_path: Path, anny_body) -> None:
+    """A real ``process`` run (the small synthetic scene, keypoints from the log) killed after one chunk,
+    then resumed: both states of its folder export, the interrupted one with the rows it has."""
+    from pipeline_scene import scene_options, write_scene
+
+    from mvhmr_logs.pipeline import SimulatedCrash, process
+
+    recording = tmp_path / "scene.mcap"
+    write_scene(recording, anny_body)
+    out = tmp_path / "run"
+    quick = {"rrd_images": "none", "tta": {"landmark_calibration": False}}  # five frame sets teach nothing
+    with pytest.raises(SimulatedCrash):
+        process(scene_options(recording, out, fail_after_chunks=1, **quick))
+    (partial,) = export_formats(out, ["bvh"], tmp_path / "partial")
+    assert "Frames: 2" in partial.files[0].read_text()
+    process(scene_options(recording, out, **quick))
+    results = export_formats(out, ["trc", "bvh", "amass", "glb", "mcap"], tmp_path / "full")
+    frames = pq.read_table(out / "tracks.parquet").num_rows
+    assert len(read_trc(results[0].files[0]).times_s) >= frames
+    assert len(_scene_messages(results[4].files[0])) == frames
+    assert any("/mvhmr/camera_tf 1" in n for n in results[4].notes)  # the scene's cameras, from its recording
