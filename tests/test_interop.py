@@ -292,6 +292,17 @@ def test_amass_npz_with_smplx_gives_our_joints(tmp_path: Path) -> None:
     _, world = _world_joints(run, 0)
     ours = world[:, COCO:] @ to_z_up("+z").T
     assert np.abs(out.joints[:, :24].detach().numpy() - ours).max() < 1e-3
+    # the SMPL skeleton in the other rigs: BVH joints by forward kinematics, a GLB with 24 joints
+    bvh, glb = export_formats(run, ["bvh", "glb"])
+    joints, _, values = _parse_bvh(bvh.files[0].read_text())
+    assert len(joints) == 24
+    names = ["root", *body.body_pose_joint_names]
+    order = [names.index(jt["name"]) for jt in joints]
+    skeleton = world[:, COCO:] @ to_y_up("+z").T
+    assert np.abs(_bvh_positions(joints, values) - skeleton[:, order]).max() < 1e-3
+    import pygltflib
+
+    assert len(pygltflib.GLTF2().load(str(glb.files[0])).skins[0].joints) == 24
 
 
 def test_amass_npz_of_an_anny_run(run_dir: Path) -> None:
