@@ -96,9 +96,9 @@ def _filled(run: RunTracks, result: ExportResult) -> list[PersonTrack]:
     return out
 
 
-def _skeleton_names(run: RunTracks, body) -> tuple[str, ...]:
-    names = ("root",) + tuple(body.body_pose_joint_names)
-    return names
+def _skeleton_names(body) -> tuple[str, ...]:
+    """The rig's joint names: ``root`` then the posed joints, as ``joints3d`` names the skeleton."""
+    return ("root",) + tuple(body.body_pose_joint_names)
 
 
 class _Context:
@@ -155,7 +155,7 @@ def _bvh(ctx: _Context, out: Path, result: ExportResult) -> None:
 
     A = to_y_up(_up(ctx.run, ctx.options, result))
     people = _filled(ctx.run, result)
-    names = _skeleton_names(ctx.run, ctx.body)
+    names = _skeleton_names(ctx.body)
     for p in people:
         result.files.append(
             write_bvh(
@@ -175,7 +175,7 @@ def _glb(ctx: _Context, out: Path, result: ExportResult) -> None:
     from mvhmr_logs.interop.gltf import write_glb
 
     A = to_y_up(_up(ctx.run, ctx.options, result))
-    names = _skeleton_names(ctx.run, ctx.body)
+    names = _skeleton_names(ctx.body)
     people = [(p, ctx.skeleton(p), names) for p in ctx.run.people]
     t0 = min(int(p.timestamp_ns[0]) for p in ctx.run.people)
     result.files.append(write_glb(out, people, ctx.body, A, t0, ctx.options.influences))
