@@ -127,9 +127,10 @@ def process_cmd(
     from mvhmr_logs.pipeline import RichProgress, process
 
     if export is not None:
-        from mvhmr_logs.interop import parse_formats
+        from mvhmr_logs.interop import check_available, parse_formats
 
-        formats = parse_formats(export)  # a typo fails before the run, not after it
+        formats = parse_formats(export)  # a typo or a missing tool fails before the run, not after it
+        check_available(formats)
 
     flags = {"out_dir": out, "mode": mode, "cameras": cameras, "start_s": start, "end_s": end, "every": every,
              "min_views": min_views, "steps": steps, "backbone": backbone, "checkpoint": checkpoint,

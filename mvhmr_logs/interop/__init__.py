@@ -67,6 +67,18 @@ def parse_formats(text: str) -> list[str]:
     return names
 
 
+def check_available(formats: list[str]) -> None:
+    """A ``ConfigError`` now (before a run) when a format's optional tools are not installed."""
+    if "opensim" in formats:
+        import importlib.util
+
+        from mvhmr_logs.interop.opensim import INSTALL, setup_folder
+
+        if importlib.util.find_spec("opensim") is None:
+            raise ConfigError(f"--export opensim needs OpenSim: {INSTALL}")
+        setup_folder()
+
+
 def default_path(run: RunTracks, fmt: str) -> Path:
     folder = run.path.parent
     return folder / ("opensim" if fmt == "opensim" else run.path.stem + SUFFIX[fmt])
@@ -286,4 +298,12 @@ def _export(ctx: _Context, fmt: str, out: str | Path | None) -> ExportResult:
     return result
 
 
-__all__ = ["FORMATS", "ExportOptions", "ExportResult", "export_formats", "export_run", "parse_formats"]
+__all__ = [
+    "FORMATS",
+    "check_available",
+    "ExportOptions",
+    "ExportResult",
+    "export_formats",
+    "export_run",
+    "parse_formats",
+]
