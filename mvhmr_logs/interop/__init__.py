@@ -136,7 +136,8 @@ class _Context:
     def skeleton(self, track: PersonTrack):
         from mvhmr_logs.interop.skeleton import skeleton_of
 
-        return skeleton_of(self.body, np.median(track.shape, axis=0))
+        # the median of the fitted rows' shapes (not of rows interpolated into a gap)
+        return skeleton_of(self.body, np.median(track.shape[~track.filled], axis=0))
 
 
 def _markers(fmt: str) -> Callable:

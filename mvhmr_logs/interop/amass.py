@@ -22,7 +22,7 @@ from mvhmr_logs.interop.tracks import PersonTrack
 
 def amass_arrays(track: PersonTrack, body, A: np.ndarray) -> dict[str, np.ndarray]:
     """The npz's arrays for one person; ``A`` [3, 3] the frame of reference → Z-up world rotation."""
-    betas = np.median(track.shape, axis=0)
+    betas = np.median(track.shape[~track.filled], axis=0)  # of the fitted rows, not the interpolated
     n = track.num_frames
     joints, _ = posed(body, track.global_orient, track.body_pose, track.shape, track.transl, vertices=False)
     rest, _ = posed(
