@@ -151,16 +151,16 @@ def run_opensim(
 
     mot = folder / "ik.mot"
     ik = osim.InverseKinematicsTool(str(scratch["ik"]))
-    scaled = osim.Model(str(scaled_file))  # held here: the tool keeps only a reference
-    scaled.initSystem()
-    ik.setModel(scaled)
-    ik.setMarkerDataFileName(str(trc))
-    ik.setStartTime(t0)
-    ik.setEndTime(t1)
-    ik.setOutputMotionFileName(str(mot))
-    ik.set_report_errors(True)
-    ik.setResultsDir(str(folder))
-    with _stdout_to_stderr():  # the tool prints the model's summary on stdout, where export lists files
+    with _stdout_to_stderr():  # OpenSim prints the model's summary on stdout, where export lists files
+        scaled = osim.Model(str(scaled_file))  # held here: the tool keeps only a reference
+        scaled.initSystem()
+        ik.setModel(scaled)
+        ik.setMarkerDataFileName(str(trc))
+        ik.setStartTime(t0)
+        ik.setEndTime(t1)
+        ik.setOutputMotionFileName(str(mot))
+        ik.set_report_errors(True)
+        ik.setResultsDir(str(folder))
         ok = ik.run()
     for path in scratch.values():
         path.unlink(missing_ok=True)
