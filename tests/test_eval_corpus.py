@@ -8,7 +8,15 @@ import numpy as np
 import pytest
 import torch
 
-from mvhmr_logs.eval.corpus import CORPUS, ENCODINGS, _turned, _with_lens, read_truth, scene_by_name, write_scene
+from mvhmr_logs.eval.corpus import (
+    CORPUS,
+    ENCODINGS,
+    _turned,
+    _with_lens,
+    read_truth,
+    scene_by_name,
+    write_scene,
+)
 from mvhmr_logs.geometry.projection import project_points
 from mvhmr_logs.ingest import IngestOptions, open_recording
 from mvhmr_logs.types import CameraModel

@@ -35,6 +35,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pyarrow.parquet as pq
 
 from mvhmr_logs.eval.corpus import read_truth
@@ -139,11 +140,14 @@ def _scored(tracks_path: Path, truth: dict, body: Any) -> dict[str, Any]:
     scores = score_people(tracks_path, truth, body)
     people = [truth["frames"], *truth.get("other_people", [])]
     coverage = [p["frames"] / max(len(frames), 1) for p, frames in zip(scores["people"], people, strict=True)]
+    def mm(value: float) -> float | None:  # NaN: no row was that person's
+        return round(value, 1) if np.isfinite(value) else None
+
     return {
         "coverage": round(min(coverage), 3),
         "id_switches": scores["id_switches"],
-        "mpjpe_mm": [round(p["mpjpe_mm"], 1) for p in scores["people"]],
-        "pa_mpjpe_mm": [round(p["pa_mpjpe_mm"], 1) for p in scores["people"]],
+        "mpjpe_mm": [mm(p["mpjpe_mm"]) for p in scores["people"]],
+        "pa_mpjpe_mm": [mm(p["pa_mpjpe_mm"]) for p in scores["people"]],
     }
 
 
