@@ -372,7 +372,7 @@ def test_allow_list_admits_cfgnode_and_refuses_other_classes(files: dict, smpl_b
         bad = tmp_path / "bad.ckpt"
         torch.save({"state_dict": {}, "hyper_parameters": {"cfg": _cfg("hmr2"), "extra": bad_obj}}, bad)
         with pytest.raises(
-            ModelFileError, match="refused: it pickles something outside the allow-list"
+            ModelFileError, match="refused: it pickles .* not on the allow-list"
         ) as err:
             safe_load(bad, "HMR2.0 checkpoint")
         assert name in str(err.value) and "\n" not in str(err.value)

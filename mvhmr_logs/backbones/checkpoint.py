@@ -1,9 +1,9 @@
 """Safe loading of the official HMR-family checkpoint files.
 
-Checkpoints are untrusted: they are read with ``torch.load(weights_only=True)``
-and an explicit allow-list of the one config class they pickle (yacs'
-``CfgNode``, in the Lightning ``hyper_parameters`` and in TokenHMR's
-``tokenizer.pth`` ``hparams``). Any other pickled class makes the load fail with
+Checkpoints are untrusted: they are read through ``safe_pickle.load_torch``
+(``torch.load(weights_only=True)``) with one config class added to its
+allow-list (yacs' ``CfgNode``, in the Lightning ``hyper_parameters`` and in
+TokenHMR's ``tokenizer.pth`` ``hparams``). Any other pickled class makes the load fail with
 a message naming it; nothing else is ever unpickled.
 
 ``CfgNode`` is a ``dict`` subclass, and the weights-only unpickler only fills
@@ -16,7 +16,6 @@ with one error listing what is missing, unexpected or mis-shaped.
 
 from __future__ import annotations
 
-import pickle
 from collections import OrderedDict
 from collections.abc import Iterable, Mapping
 from pathlib import Path
@@ -25,6 +24,7 @@ from typing import Any
 import torch
 
 from mvhmr_logs.errors import ModelFileError
+from mvhmr_logs.safe_pickle import load_torch
 
 # The pickled global names the allow-list admits, and what each becomes.
 ALLOWED_CONFIG_CLASSES = ("yacs.config.CfgNode",)
@@ -37,7 +37,7 @@ class _CfgNodeAsDict:
         return OrderedDict()
 
 
-_SAFE_GLOBALS = [(_CfgNodeAsDict, "yacs.config.CfgNode")]
+_STAND_INS = {"yacs.config.CfgNode": _CfgNodeAsDict}
 
 
 def safe_load(path: str | Path, what: str) -> dict[str, Any]:
@@ -45,21 +45,12 @@ def safe_load(path: str | Path, what: str) -> dict[str, Any]:
 
     ``what`` names the file for error messages (e.g. ``"HMR2.0 checkpoint"``).
     Raises ``ModelFileError`` (one line) when the file is missing, unreadable,
-    pickles a class outside the allow-list, or is not a dict.
+    pickles a class outside the allow-list (``safe_pickle.load_torch``), or is not a dict.
     """
     p = Path(path).expanduser()
     if not p.is_file():
         raise ModelFileError(f"{what} not found: {p}")
-    try:
-        with torch.serialization.safe_globals(_SAFE_GLOBALS):
-            obj = torch.load(p, map_location="cpu", weights_only=True)
-    except pickle.UnpicklingError as exc:
-        raise ModelFileError(
-            f"{what} {p} was refused: it pickles something outside the allow-list "
-            f"({', '.join(ALLOWED_CONFIG_CLASSES)} and tensors): {_refusal_reason(exc)}"
-        ) from None
-    except (RuntimeError, EOFError, OSError, ValueError) as exc:
-        raise ModelFileError(f"{what} {p} is not a readable PyTorch checkpoint: {_first_line(exc)}") from None
+    obj = load_torch(p, what, _STAND_INS)
     if not isinstance(obj, dict):
         raise ModelFileError(f"{what} {p} holds a {type(obj).__name__}, not a checkpoint dict")
     return obj
@@ -68,19 +59,6 @@ def safe_load(path: str | Path, what: str) -> dict[str, Any]:
 def _first_line(exc: BaseException) -> str:
     text = str(exc).strip()
     return text.splitlines()[0] if text else type(exc).__name__
-
-
-def _refusal_reason(exc: BaseException) -> str:
-    """The unpickler's own reason (which global, which opcode), without torch's advice around it."""
-    text = str(exc)
-    marker = "WeightsUnpickler error:"
-    if marker in text:
-        reason = text.split(marker, 1)[1].strip().splitlines()[0]
-        return reason.split(" was not an allowed global")[0].split(". Please use")[0]
-    for line in text.splitlines():
-        if "GLOBAL" in line or line.strip().startswith(("Can only", "Trying to")):
-            return line.strip()
-    return _first_line(exc)
 
 
 def as_plain_dict(cfg: Any) -> Any:

@@ -48,6 +48,7 @@ from collections.abc import Callable
 import torch
 
 from mvhmr_logs.body.keypoints import COCO17, COCO_FEET, KeypointRegressor, get_layout
+from mvhmr_logs.safe_pickle import load_torch
 
 Term = tuple[list[int], list[float], dict[int, float]]
 # Anny's COCO weights spread thinly over up to 4105 vertices (an ear); the heaviest vertices holding 99 %
@@ -59,7 +60,7 @@ _COCO_MASS = 0.99
 def _coco_terms(base_mesh_vertex_indices: torch.Tensor) -> dict[str, Term]:
     from anny.paths import get_anny_root_dir
 
-    data = torch.load(get_anny_root_dir() / "data" / "keypoints" / "coco.pth", weights_only=True)
+    data = load_torch(get_anny_root_dir() / "data" / "keypoints" / "coco.pth", "Anny's keypoint table")
     terms: dict[str, Term] = {}
     for name in COCO17 + COCO_FEET:
         w = data[name][base_mesh_vertex_indices].double()

@@ -5,7 +5,10 @@ The licensed model is never shipped: pass ``smpl_model_path`` (the CLI's
 or smplx's ``SMPL_NEUTRAL.pkl``) or ``.npz`` file, or a folder holding one.
 Official pickles hold chumpy arrays; they are read without chumpy (its
 classes are unpickled into a stand-in and their array taken), so numpy 2
-works. The arrays go to ``smplx.SMPLLayer`` (``data_struct=``), whose buffers
+works. A model file is untrusted: it is unpickled through the project's
+allow-list (``safe_pickle``: numpy arrays, plain values, chumpy and scipy
+sparse stand-ins), and any other global it names is refused by name.
+The arrays go to ``smplx.SMPLLayer`` (``data_struct=``), whose buffers
 and ``smplx.lbs`` functions do the maths; the forward restricts the shape and
 pose blend shapes and the skinning to the vertices a call needs.
 
@@ -28,7 +31,6 @@ spine markers). reference/backbones.md §6 gives the joint and vertex facts.
 
 from __future__ import annotations
 
-import pickle
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -39,6 +41,7 @@ from mvhmr_logs.body.base import BodyModel, BodyOutput
 from mvhmr_logs.body.keypoints import LAYOUTS, KeypointRegressor, get_layout
 from mvhmr_logs.errors import ModelFileError
 from mvhmr_logs.geometry.rotations import to_rotmat
+from mvhmr_logs.safe_pickle import load_pickle, plain_globals
 
 SMPL_JOINT_NAMES = (
     "pelvis", "left_hip", "right_hip", "spine1", "left_knee", "right_knee", "spine2", "left_ankle",
@@ -110,18 +113,42 @@ class _ChumpyStandIn:
         self.state = state if isinstance(state, dict) else {"x": state}
 
 
-class _SMPLUnpickler(pickle.Unpickler):
-    def find_class(self, module: str, name: str):
-        if module.split(".")[0] == "chumpy":
-            return _ChumpyStandIn
-        try:
-            return super().find_class(module, name)
-        except (ModuleNotFoundError, AttributeError):
-            if module.startswith("scipy.sparse"):  # pre-1.8 scipy module paths (scipy.sparse.csc)
-                import scipy.sparse
+class _SparseStandIn:
+    """What a scipy sparse matrix unpickles into: its state; ``toarray`` rebuilds the matrix from
+    its ``data``/``indices``/``indptr`` arrays (no method of the pickled class runs)."""
 
-                return getattr(scipy.sparse, name)
-            raise
+    format = "csc"
+
+    def __init__(self, *args, **kwargs) -> None:
+        self.state: dict = {}
+
+    def __setstate__(self, state) -> None:
+        self.state = state if isinstance(state, dict) else {}
+
+    def toarray(self) -> np.ndarray:
+        import scipy.sparse
+
+        s = self.state
+        shape = s.get("_shape", s.get("shape"))
+        try:
+            parts = (np.asarray(s["data"]), np.asarray(s["indices"]), np.asarray(s["indptr"]))
+            build = scipy.sparse.csr_matrix if self.format == "csr" else scipy.sparse.csc_matrix
+            return build(parts, shape=tuple(int(n) for n in shape)).toarray()
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ValueError(f"a {self.format} sparse matrix whose arrays do not fit ({exc})") from None
+
+
+class _CsrStandIn(_SparseStandIn):
+    format = "csr"
+
+
+def _smpl_globals() -> dict[str, object]:
+    """What an SMPL pickle may name: numpy arrays, plain values, chumpy and scipy sparse (as stand-ins)."""
+    allowed: dict[str, object] = {**plain_globals(), "chumpy.*": _ChumpyStandIn}
+    for module in ("scipy.sparse.csc", "scipy.sparse._csc", "scipy.sparse.csr", "scipy.sparse._csr"):
+        fmt = module.rsplit(".", 1)[1].lstrip("_")
+        allowed[f"{module}.{fmt}_matrix"] = _CsrStandIn if fmt == "csr" else _SparseStandIn
+    return allowed
 
 
 def _to_array(value, key: str, path: Path) -> np.ndarray:
@@ -159,8 +186,7 @@ def load_smpl_arrays(path: str | Path) -> dict[str, np.ndarray]:
             with np.load(path, allow_pickle=False) as z:
                 raw = {k: z[k] for k in z.files}
         else:
-            with open(path, "rb") as fh:
-                raw = _SMPLUnpickler(fh, encoding="latin1").load()
+            raw = load_pickle(path, "SMPL model file", _smpl_globals())
     except ModelFileError:
         raise
     except Exception as exc:  # any unreadable content is the file's fault, named in one line
@@ -193,8 +219,13 @@ def load_smpl_arrays(path: str | Path) -> dict[str, np.ndarray]:
 def _load_j19(path: Path | None) -> np.ndarray | None:
     if path is None or not path.is_file():
         return None
-    with open(path, "rb") as fh:
-        arr = _to_array(_SMPLUnpickler(fh, encoding="latin1").load(), "J19", path)
+    try:
+        arr = _to_array(load_pickle(path, "SMPL_to_J19 regressor", _smpl_globals()), "J19", path)
+    except ModelFileError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - any unreadable content is the file's fault
+        raise ModelFileError(f"{path}: not a readable SMPL_to_J19 regressor "
+                             f"({type(exc).__name__}: {exc})") from None
     if arr.shape != (19, NUM_VERTICES):
         raise ModelFileError(f"{path}: SMPL_to_J19 has shape {arr.shape}, expected 19x{NUM_VERTICES}")
     return arr
