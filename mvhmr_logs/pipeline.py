@@ -41,6 +41,7 @@ from mvhmr_logs.export.runinfo import RunStats, write_run_json
 from mvhmr_logs.export.stitching import ENDS_KEY, SEGMENT_KEY, person_ends
 from mvhmr_logs.export.views import reproject_all
 from mvhmr_logs.ingest import IngestOptions, open_recording
+from mvhmr_logs.ingest.bad_frames import decode_warnings, drop_undecodable_views
 from mvhmr_logs.tta.landmarks import FACE_POINTS
 from mvhmr_logs.types import BodyTrackRow, CameraModel, Detections, FrameSet, LazyImage
 
@@ -385,6 +386,9 @@ class Pipeline:
         all_det: dict[int, dict[int, Detections]] = {}
         keep = thumbnail if self.options.rrd_images == "thumb" else (lambda image: image)
         for source in framesets:
+            source = drop_undecodable_views(source, stats.skip)  # a bad image costs its view only
+            if not source.images:
+                continue
             fs, decoded = source, {}
             if want_images:  # decode once, for the detector and for run.rrd
                 fs = _caching_images(source, decoded)
@@ -912,7 +916,7 @@ def _process_locked(options: ProcessOptions, progress: Any, t0: float) -> Proces
     run.rrd.finish(keep_parts=options.keep_parts)
     if progress is not None:
         progress.stop()
-    for warning in rec.warnings:  # e.g. a truncated recording: where reading stopped
+    for warning in [*rec.warnings, *decode_warnings(totals.skipped)]:  # e.g. where a truncated file ends
         say(f"warning: {warning}")
     if len(tracks.nan_report):
         say(f"warning: {tracks.nan_report.summary()}")

@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from mvhmr_logs import __version__
+from mvhmr_logs.ingest.bad_frames import decode_warnings
 
 
 @dataclass
@@ -111,6 +112,9 @@ def write_run_json(
         "reprojection_error_px_per_view": stats.reprojection_summary(),
         **(extra or {}),
     }
+    left_out = decode_warnings(stats.skipped)  # said where the run ends; run.json lists them too
+    if left_out:
+        data["warnings"] = [*data.get("warnings", []), *left_out]
     tmp = Path(path).with_suffix(".json.tmp")
     tmp.write_text(json.dumps(data, indent=2, default=str))
     os.replace(tmp, path)
