@@ -41,7 +41,7 @@ from scipy.optimize import least_squares
 from scipy.sparse import csr_matrix
 from scipy.spatial.transform import Rotation
 
-from mvhmr_logs.errors import InputError
+from mvhmr_logs.errors import InputError, writing_to
 from mvhmr_logs.geometry.projection import camera_tensors, undistort_pixels
 from mvhmr_logs.geometry.triangulation import triangulate
 from mvhmr_logs.types import CameraModel
@@ -103,7 +103,8 @@ class Rig:
             "R_world_to_cam": {c: np.asarray(R).tolist() for c, R in self.rotations.items()},
             "t_world_to_cam": {c: np.asarray(t).tolist() for c, t in self.translations.items()},
         }
-        path.write_text(json.dumps(data, indent=1))
+        with writing_to(path):
+            path.write_text(json.dumps(data, indent=1))
 
     @classmethod
     def load(cls, path: Path) -> Rig:

@@ -33,6 +33,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from mvhmr_logs.errors import writing_to
 from mvhmr_logs.export.stitching import segment_start, stitch_person_ids
 
 CHUNK_KEY = b"mvhmr_chunk"
@@ -163,8 +164,9 @@ class ChunkedParquetFile:
         table = table.replace_schema_metadata(meta)
         part = self.parts_dir / part_name(record.first_frame, ".parquet")
         tmp = part.with_suffix(".parquet.tmp")
-        pq.write_table(table, tmp)
-        os.replace(tmp, part)
+        with writing_to(tmp):
+            pq.write_table(table, tmp)
+            os.replace(tmp, part)
         if self.consolidate_while_writing:
             self.maybe_consolidate()
         return part
@@ -196,7 +198,7 @@ class ChunkedParquetFile:
         meta = {k.encode(): v.encode() for k, v in self.metadata.items()}
         schema = schema.remove_metadata().with_metadata(meta)
         tmp = self.path.with_name(self.path.name + ".tmp")
-        with pq.ParquetWriter(tmp, schema) as writer:
+        with writing_to(tmp), pq.ParquetWriter(tmp, schema) as writer:
             for k, part in enumerate(parts):
                 table = pq.read_table(part)
                 if table.num_rows == 0:
@@ -204,7 +206,8 @@ class ChunkedParquetFile:
                 if run_ids is not None:
                     table = _renumbered(table, run_ids[k])
                 writer.write_table(table.replace_schema_metadata(meta).select(schema.names).cast(schema))
-        os.replace(tmp, self.path)
+        with writing_to(self.path):
+            os.replace(tmp, self.path)
         self._last_consolidate_s = time.perf_counter() - start
         self._since_consolidate_s = 0.0
 

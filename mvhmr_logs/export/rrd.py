@@ -40,13 +40,16 @@ and loss curves out, and the run's owner writes them under the run's ids into ``
 
 from __future__ import annotations
 
+import contextlib
 import os
 import shutil
+import signal
 import subprocess
 import sys
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import BinaryIO
 
 import cv2
 import numpy as np
@@ -54,7 +57,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 from scipy.spatial.transform import Rotation
 
-from mvhmr_logs.errors import MvhmrError
+from mvhmr_logs.errors import MvhmrError, OutputError, writing_to
 from mvhmr_logs.export.chunked import part_name
 from mvhmr_logs.types import CameraModel
 
@@ -208,6 +211,8 @@ class RrdWriter:
         self.edges = [(index[a], index[b]) for a, b in COCO_EDGES if a in index and b in index]
         self._stream: rr.RecordingStream | None = None  # see _open
         self._rec: rr.RecordingStream | None = None  # the stream while a chunk's part is open
+        self._file: BinaryIO | None = None  # the open part's temporary file (see _open)
+        self._sink: rr.BinaryStream | None = None
         # chunk parts in run.rrd; None until this writer has built run.rrd itself (a run.rrd left
         # by an earlier process may lack parts, or hold a chunk it redid)
         self._merged_count: int | None = None
@@ -274,22 +279,50 @@ class RrdWriter:
 
     # ---- parts ----------------------------------------------------------------------------------
     def _open(self, part: Path) -> rr.RecordingStream:
-        """The writer's one recording stream, now saving to ``part``'s temporary name. One stream for
-        all parts: rerun-sdk 0.41 keeps memory for every stream made (we measured 20-40 % of what was
-        logged to it), which a new stream per chunk turned into growth without bound over a long run."""
-        self.parts_dir.mkdir(parents=True, exist_ok=True)
+        """The writer's one recording stream, now encoding ``part``: into memory (a chunk's JPEG
+        images and overlays), written to the part's temporary name by ``_close`` with our own writes,
+        so a full disk or a file-size limit is an ``OutputError`` naming the file (Rerun's file sink
+        only logs it, and its flush then waits forever; reading the stream in pieces before the
+        end gave parts that fail their CRC check). One stream for all parts: rerun-sdk 0.41 keeps
+        memory for every stream made (we measured 20-40 % of what was logged to it), which a new
+        stream per chunk turned into growth without bound over a long run."""
+        with writing_to(self.parts_dir):
+            self.parts_dir.mkdir(parents=True, exist_ok=True)
         if self._stream is None:
             self._stream = rr.RecordingStream(
                 APPLICATION_ID, recording_id=self.recording_id, send_properties=False
             )
         self._stream.reset_time()
-        self._stream.save(str(part.with_suffix(".rrd.tmp")))
+        tmp = part.with_suffix(".rrd.tmp")
+        with writing_to(tmp):
+            self._file = open(tmp, "wb")  # noqa: SIM115 - closed by _close
+        self._sink = self._stream.binary_stream()
         return self._stream
 
+    def _drain(self) -> None:
+        """Write what the stream has encoded into the open part."""
+        data = self._sink.read(flush=True) if self._sink is not None else None
+        if data and self._file is not None:
+            with writing_to(self._file.name):
+                self._file.write(data)
+
     def _close(self, rec: rr.RecordingStream, part: Path) -> None:
-        rec.flush()
-        rec.disconnect()
-        os.replace(part.with_suffix(".rrd.tmp"), part)
+        tmp = part.with_suffix(".rrd.tmp")
+        try:
+            self._drain()
+            with writing_to(tmp):
+                self._file.flush()
+                os.fsync(self._file.fileno())
+        except OutputError:
+            tmp.unlink(missing_ok=True)  # never a part; what was finished before stays valid
+            raise
+        finally:
+            file, self._file, self._sink = self._file, None, None
+            rec.disconnect()
+            with contextlib.suppress(OSError):  # the error that matters was raised above
+                file.close()
+        with writing_to(part):
+            os.replace(tmp, part)
 
     def write_header(self) -> None:
         """Static data of the run: pinholes, mesh faces, the blueprint (once per output)."""
@@ -379,6 +412,9 @@ class RrdWriter:
             text=True,
             check=False,
         )
+        if result.returncode < 0:  # e.g. SIGXFSZ: the merged file passed the file-size limit
+            raise MvhmrError(f"cannot write {tmp}: `rerun rrd merge` was killed by signal "
+                             f"{signal.Signals(-result.returncode).name}")
         if result.returncode != 0:
             raise MvhmrError(f"rerun rrd merge failed for {self.parts_dir}: {result.stderr.strip()[-300:]}")
         os.replace(tmp, self.path)

@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from mvhmr_logs import __version__
+from mvhmr_logs.errors import writing_to
 from mvhmr_logs.ingest.bad_frames import decode_warnings
 
 
@@ -116,6 +117,7 @@ def write_run_json(
     if left_out:
         data["warnings"] = [*data.get("warnings", []), *left_out]
     tmp = Path(path).with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(data, indent=2, default=str))
-    os.replace(tmp, path)
+    with writing_to(tmp):
+        tmp.write_text(json.dumps(data, indent=2, default=str))
+        os.replace(tmp, path)
     return data

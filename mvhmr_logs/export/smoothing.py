@@ -36,7 +36,7 @@ import pyarrow.parquet as pq
 import torch
 from scipy.signal import butter, sosfiltfilt
 
-from mvhmr_logs.errors import ConfigError, InputError
+from mvhmr_logs.errors import ConfigError, InputError, writing_to
 from mvhmr_logs.geometry.rotations import axis_angle_to_rotmat, project_to_rotmat, rotmat_to_axis_angle
 
 GAP_FACTOR = 1.5
@@ -166,6 +166,7 @@ def smooth_tracks_file(
     smoothed, report = smooth_tracks(table, cutoff_hz, order)
     out = Path(out) if out is not None else path.with_name(path.stem + ".smoothed.parquet")
     tmp = out.with_name(out.name + ".tmp")
-    pq.write_table(smoothed, tmp)
-    tmp.replace(out)
+    with writing_to(tmp):
+        pq.write_table(smoothed, tmp)
+        tmp.replace(out)
     return out, report

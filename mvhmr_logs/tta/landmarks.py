@@ -43,6 +43,7 @@ import torch
 
 from mvhmr_logs.body.base import BodyModel
 from mvhmr_logs.body.keypoints import KeypointRegressor, get_layout
+from mvhmr_logs.errors import writing_to
 from mvhmr_logs.geometry.triangulation import triangulate_keypoints
 from mvhmr_logs.types import CameraModel, Detections
 
@@ -128,8 +129,9 @@ class LandmarkCalibration:
 
     def save(self, path: Path) -> None:
         tmp = path.with_suffix(".tmp")
-        tmp.write_text(json.dumps(self.to_json()))
-        tmp.replace(path)
+        with writing_to(tmp):
+            tmp.write_text(json.dumps(self.to_json()))
+            tmp.replace(path)
 
     @staticmethod
     def load(path: Path) -> LandmarkCalibration:
