@@ -9,6 +9,7 @@ Every ablation of the paper is a field here.
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
@@ -96,11 +97,41 @@ class TTAConfig:
             table["views"] = tuple(table["views"])
         config = self.with_overrides(**table)
         if weights:
+            for k, v in weights.items():
+                _check_number(f"weights.{k}", v, "float")
             config = dataclasses.replace(
                 config,
                 weights=dataclasses.replace(config.weights, **{k: float(v) for k, v in weights.items()}),
             )
+        for f in dataclasses.fields(config):
+            if f.name in table:
+                _check_setting(f.name, getattr(config, f.name), str(f.type))
         return config
+
+
+def _check_number(name: str, value: Any, kind: str) -> None:
+    """A finite, non-negative number of ``kind`` ('int' or 'float'); ConfigError naming the setting."""
+    ok = isinstance(value, int) if kind == "int" else isinstance(value, int | float)
+    if isinstance(value, bool) or not ok:
+        raise ConfigError(f"TTA setting {name!r} must be a{'n integer' if kind == 'int' else ' number'}, "
+                          f"got {value!r}")
+    if not math.isfinite(value) or value < 0:
+        raise ConfigError(f"TTA setting {name!r} must be a finite number >= 0, got {value!r}")
+
+
+def _check_setting(name: str, value: Any, kind: str) -> None:
+    """One TTA setting from a config file against its field's type (``kind``, as annotated)."""
+    if value is None and "None" in kind:
+        return
+    base = kind.split("|")[0].strip()
+    if base in ("int", "float"):
+        _check_number(name, value, base)
+        if name in ("steps", "lr", "lr_virtual") and value <= 0:
+            raise ConfigError(f"TTA setting {name!r} must be > 0, got {value!r}")
+    elif base == "bool" and not isinstance(value, bool):
+        raise ConfigError(f"TTA setting {name!r} must be true or false, got {value!r}")
+    elif base == "str" and not isinstance(value, str):
+        raise ConfigError(f"TTA setting {name!r} must be a string, got {value!r}")
 
 
 def _paper_column(lr: float, reg_orient: float, con: float, con_vertice: float) -> TTAConfig:

@@ -35,6 +35,7 @@ from mvhmr_logs.detect.base import Detector
 from mvhmr_logs.errors import ConfigError, InputError
 from mvhmr_logs.export.chunked import ChunkRecord, FrameRangeReader, chunk_predecessors, plan_chunks
 from mvhmr_logs.export.options import ProcessOptions
+from mvhmr_logs.export.outdir import prepare_output_dir
 from mvhmr_logs.export.parquet import TraceRows, TracksWriter, finite_rows, tracks_metadata
 from mvhmr_logs.export.rrd import APPLICATION_ID, BodyVisual, FrameVisual, RrdWriter, frame_name, thumbnail
 from mvhmr_logs.export.runinfo import RunStats, write_run_json
@@ -810,7 +811,7 @@ def process(options: ProcessOptions, progress: Any = None) -> ProcessResult:
     t0 = time.perf_counter()
     if not Path(options.input).is_file():
         raise InputError(f"{options.input}: no such recording")
-    options.output_dir.mkdir(parents=True, exist_ok=True)
+    prepare_output_dir(options.output_dir)  # a file there, or a read-only folder: one line
     with _output_lock(options.output_dir):
         return _process_locked(options, progress, t0)
 

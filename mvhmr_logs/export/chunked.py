@@ -24,7 +24,8 @@ import json
 import os
 import shutil
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -33,7 +34,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from mvhmr_logs.errors import writing_to
+from mvhmr_logs.errors import InputError, writing_to
 from mvhmr_logs.export.stitching import segment_start, stitch_person_ids
 
 CHUNK_KEY = b"mvhmr_chunk"
@@ -91,9 +92,24 @@ def chunk_predecessors(
 
 
 def read_record(part: Path) -> ChunkRecord:
-    """The record a finished part carries in its metadata (the schema is read, not the rows)."""
-    raw = json.loads((pq.read_schema(part).metadata or {})[CHUNK_KEY])
-    return ChunkRecord(raw["index"], raw["first_frame"], raw["last_frame"], raw["info"])
+    """The record a finished part carries in its metadata (the schema is read, not the rows).
+
+    Raises ``InputError`` (saying ``--overwrite``) when the part is damaged."""
+    with damaged_part(part):
+        raw = json.loads((pq.read_schema(part).metadata or {})[CHUNK_KEY])
+        return ChunkRecord(int(raw["index"]), int(raw["first_frame"]), int(raw["last_frame"]),
+                           dict(raw["info"]))
+
+
+@contextmanager
+def damaged_part(part: Path) -> Iterator[None]:
+    """A part of an earlier run that cannot be read is one line saying how to start again."""
+    try:
+        yield
+    except (pa.ArrowException, OSError, KeyError, ValueError, TypeError) as exc:
+        reason = (str(exc).strip().splitlines() or [type(exc).__name__])[0][:160]
+        raise InputError(f"{part}: a damaged part of an earlier run ({reason}); pass --overwrite to "
+                         "start again, or delete that file to redo its chunk") from None
 
 
 def part_name(first_frame: int, suffix: str) -> str:
@@ -141,7 +157,8 @@ class ChunkedParquetFile:
         parts = self.part_paths()
         if not parts:
             return None
-        meta = pq.read_schema(parts[0]).metadata or {}
+        with damaged_part(parts[0]):
+            meta = pq.read_schema(parts[0]).metadata or {}
         return {k.decode(): v.decode() for k, v in meta.items() if k != CHUNK_KEY}
 
     def clear(self) -> None:
@@ -192,7 +209,11 @@ class ChunkedParquetFile:
             infos = [read_record(p).info for p in parts]
             stitched = stitch_person_ids(infos)
             run_ids = [stitched.get(segment_start(info), {}) for info in infos]
-        with_rows = [p for p in parts if pq.ParquetFile(p).metadata.num_rows > 0]
+        with_rows = []
+        for p in parts:
+            with damaged_part(p):
+                if pq.ParquetFile(p).metadata.num_rows > 0:
+                    with_rows.append(p)
         # empty parts (chunks where nobody was seen) may lack data-dependent columns
         schema = pq.read_schema(with_rows[0] if with_rows else parts[0])
         meta = {k.encode(): v.encode() for k, v in self.metadata.items()}
@@ -200,7 +221,8 @@ class ChunkedParquetFile:
         tmp = self.path.with_name(self.path.name + ".tmp")
         with writing_to(tmp), pq.ParquetWriter(tmp, schema) as writer:
             for k, part in enumerate(parts):
-                table = pq.read_table(part)
+                with damaged_part(part):
+                    table = pq.read_table(part)
                 if table.num_rows == 0:
                     continue
                 if run_ids is not None:

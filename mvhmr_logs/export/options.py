@@ -7,6 +7,7 @@ Lives in ``export`` (below ``pipeline``) because the outputs record it: the
 from __future__ import annotations
 
 import dataclasses
+import math
 import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -94,8 +95,13 @@ class ProcessOptions:
             raise ConfigError(f"--flip-test is for BlazePose's landmarks, not --detector {self.detector}")
         if self.subject_height_m is not None and not 0.5 <= self.subject_height_m <= 2.5:
             raise ConfigError(f"--subject-height is in metres (0.5 to 2.5), got {self.subject_height_m}")
-        if self.steps is not None and self.steps < 0:
-            raise ConfigError(f"--steps must be >= 0, got {self.steps}")
+        if self.steps is not None and self.steps < 1:
+            raise ConfigError(f"--steps must be at least 1 (TTA steps per frame set), got {self.steps}")
+        for name in ("start_s", "end_s", "subject_height_m"):
+            value = getattr(self, name)
+            if value is not None and not math.isfinite(value):
+                flag = {"start_s": "--start", "end_s": "--end", "subject_height_m": "--subject-height"}[name]
+                raise ConfigError(f"{flag} must be a finite number, got {value}")
 
     def uses_flip_test(self) -> bool:
         """Whether BlazePose runs its flip test (``detect/blazepose.py``): as set, else (None) when it
@@ -160,6 +166,10 @@ def load_options(
             raise ConfigError(f"config file not found: {config_file}") from error
         except tomllib.TOMLDecodeError as error:
             raise ConfigError(f"{config_file}: not valid TOML ({error})") from error
+        except UnicodeDecodeError as error:
+            raise ConfigError(f"{config_file}: not TOML text (byte {error.start} is not UTF-8)") from None
+        except OSError as error:
+            raise ConfigError(f"{config_file}: cannot be read ({error.strerror or error})") from None
         tta_table = data.pop("tta", None)
         data = data.get("process", data)
         if tta_table is not None:

@@ -27,6 +27,7 @@ table is read into memory (about 2.5 kB per row: 0.5 GB per hour of 60 fps).
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -95,8 +96,8 @@ def smooth_tracks(
     ``cutoff_hz``: the filter's -3 dB frequency, Hz (below half of each run's frame rate);
     ``order``: the Butterworth order of one pass (the zero-lag filter applies it twice).
     """
-    if cutoff_hz <= 0:
-        raise ConfigError(f"--cutoff-hz must be > 0, got {cutoff_hz}")
+    if not math.isfinite(cutoff_hz) or cutoff_hz <= 0:
+        raise ConfigError(f"--cutoff-hz must be a finite number > 0, got {cutoff_hz}")
     if order < 1:
         raise ConfigError(f"--order must be >= 1, got {order}")
     pad = 3 * (2 * ((order + 1) // 2) + 1)
@@ -109,6 +110,11 @@ def smooth_tracks(
     for person in np.unique(persons):
         rows = np.nonzero(persons == person)[0]
         rows = rows[np.argsort(stamps[rows], kind="stable")]
+        same = np.flatnonzero(np.diff(stamps[rows]) == 0)
+        if same.size:
+            raise InputError(f"person {int(person)} has {same.size + 1} or more rows sharing timestamp "
+                             f"{int(stamps[rows][same[0]])} ns (a tracks table has one row per frame set "
+                             "and person)")
         for run in runs_without_gaps(stamps[rows], references[rows]):
             idx = rows[run]
             if len(idx) <= pad:
@@ -163,10 +169,18 @@ def smooth_tracks_file(
     ]
     if missing:
         raise InputError(f"{path}: not a tracks.parquet (no column {', '.join(missing)})")
-    smoothed, report = smooth_tracks(table, cutoff_hz, order)
     out = Path(out) if out is not None else path.with_name(path.stem + ".smoothed.parquet")
+    if out.is_dir():
+        raise ConfigError(f"-o {out} is a folder; name the smoothed file (e.g. {out / path.name})")
+    try:
+        smoothed, report = smooth_tracks(table, cutoff_hz, order)
+    except InputError as error:
+        raise InputError(f"{path}: {error}") from None
     tmp = out.with_name(out.name + ".tmp")
-    with writing_to(tmp):
-        pq.write_table(smoothed, tmp)
-        tmp.replace(out)
+    try:
+        with writing_to(tmp):
+            pq.write_table(smoothed, tmp)
+            tmp.replace(out)
+    finally:
+        tmp.unlink(missing_ok=True)
     return out, report

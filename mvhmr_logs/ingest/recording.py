@@ -9,6 +9,7 @@ hold the still-encoded message and decode on demand.
 from __future__ import annotations
 
 import functools
+import math
 from array import array
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
@@ -24,6 +25,7 @@ from mvhmr_logs.ingest.images import ImageDecodeError, decode_compressed, decode
 from mvhmr_logs.ingest.naming import CameraStream
 from mvhmr_logs.ingest.source import ChannelInfo, McapSource
 from mvhmr_logs.ingest.sync import ABSENT, SyncResult, SyncTable, count_sets, frame_rate, group, row_medians
+from mvhmr_logs.ingest.transforms import TFCycleError
 from mvhmr_logs.types import CameraModel, FrameSet, LazyImage
 
 TIME_SOURCES = ("header", "log")
@@ -52,6 +54,10 @@ class IngestOptions:
     tolerance_ms: float | None = None
 
     def validate(self) -> None:
+        limits = (("--start", self.start_s), ("--end", self.end_s), ("sync tolerance", self.tolerance_ms))
+        for flag, value in limits:
+            if value is not None and not math.isfinite(value):
+                raise ConfigError(f"{flag} must be a finite number, got {value}")
         if self.time_source not in TIME_SOURCES:
             raise ConfigError(f"--time-source must be one of {', '.join(TIME_SOURCES)}, "
                               f"not {self.time_source!r}")
@@ -412,5 +418,8 @@ def open_recording(path: str | Path, options: IngestOptions | None = None) -> Re
         if options.start_s >= duration:
             raise ConfigError(f"--start {options.start_s:g} s is past the end of {source.path} "
                               f"({duration:.3f} s long)")
-    discover(rec)
+    try:
+        discover(rec)
+    except TFCycleError as error:
+        raise InputError(f"{source.path}: {error}") from None
     return rec

@@ -30,6 +30,10 @@ def matrix_to_quat_xyzw(R: np.ndarray) -> np.ndarray:
     return -q if q[3] < 0 else q
 
 
+class TFCycleError(ValueError):
+    """The transforms make a frame its own ancestor (no pose is defined for the frames on the loop)."""
+
+
 @dataclass(frozen=True)
 class Transform:
     """One edge ``parent ← child``: ``p_parent = R @ p_child + t`` (R (3, 3), t (3,) metres)."""
@@ -94,7 +98,8 @@ class TransformTree:
         while out[-1] in self._edges:
             parent = self._edges[out[-1]].parent
             if parent in out:
-                raise ValueError(f"TF cycle through frame {parent!r}")
+                raise TFCycleError(f"its TF tree has a cycle through frame {parent!r} (a frame is its own "
+                                   "ancestor); fix the transforms or record the extrinsics without the loop")
             out.append(parent)
         return out
 
@@ -115,6 +120,7 @@ class TransformTree:
             t = edge.R @ t + edge.t
             current = edge.parent
             if current in seen:
-                raise ValueError(f"TF cycle through frame {current!r}")
+                raise TFCycleError(f"its TF tree has a cycle through frame {current!r} (a frame is its own "
+                                   "ancestor); fix the transforms or record the extrinsics without the loop")
             seen.add(current)
         return R, t
