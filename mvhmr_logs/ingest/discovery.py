@@ -32,7 +32,11 @@ def _first_decoded(rec: Recording, info: ChannelInfo) -> tuple[Any, int] | None:
     message = rec.source.first_message(info.topic)
     if message is None:
         return None
-    return rec.source.decoder(info)(message.data), int(message.log_time)
+    try:
+        return rec.source.decoder(info)(message.data), int(message.log_time)
+    except Exception as error:  # noqa: BLE001 - protobuf/CDR/ROS 1 decoders raise their own types
+        raise InputError(f"{rec.path}: corrupt message or schema on {info.topic} (first message, log time "
+                         f"{message.log_time} ns: {type(error).__name__}: {str(error)[:120]})") from None
 
 
 def discover(rec: Recording) -> None:

@@ -53,6 +53,7 @@ class McapSource:
     end_ns: int | None = None
     indexed: bool = False
     truncated_at: int | None = None
+    broken: str = ""  # why the linear reader stopped at ``truncated_at`` when it is not a plain cut
     warnings: list[str] = field(default_factory=list)
     metadata: list[Metadata] = field(default_factory=list)
     _factories: list[Any] = field(default_factory=decoder_factories)
@@ -83,7 +84,7 @@ class McapSource:
                 summary = reader.get_summary()
                 if summary is not None and summary.chunk_indexes:
                     src.metadata = list(reader.iter_metadata())
-        except (McapError, struct.error, ValueError, OSError, KeyError):
+        except Exception:  # noqa: BLE001 - a damaged summary (any library error): read the file linearly
             summary = None
         if summary is not None and summary.chunk_indexes:
             src.indexed = True
@@ -115,7 +116,11 @@ class McapSource:
                 self.metadata.append(record)
         for cid, info in self.channels.items():
             info.message_count = counts.get(cid, 0)
-        if self.truncated_at is not None:
+        if self.truncated_at is not None and self.broken:
+            self.warnings.append(
+                f"{self.path}: corrupt chunk or record at byte {self.truncated_at} ({self.broken}); "
+                f"read the {sum(counts.values())} messages before it, the rest of the file is left out")
+        elif self.truncated_at is not None:
             self.warnings.append(
                 f"{self.path}: truncated MCAP (no summary; data ends in a broken record at byte offset "
                 f"{self.truncated_at}); read the {sum(counts.values())} messages before it")
@@ -134,10 +139,12 @@ class McapSource:
                     record = next(records)
                 except StopIteration:
                     return
-                except (McapError, struct.error, ValueError, EOFError, OSError) as error:
+                except Exception as error:  # noqa: BLE001 - zstd/lz4/struct/record errors: the data ends
                     if isinstance(error, InvalidMagic) and offset > len(MAGIC):
                         return  # footer magic damaged after a complete data section: nothing lost
                     self.truncated_at = offset
+                    if not isinstance(error, (McapError, struct.error, EOFError)):
+                        self.broken = f"{type(error).__name__}: {str(error)[:120]}"
                     return
                 offset = f.tell()
                 if isinstance(record, Schema):
