@@ -53,16 +53,44 @@ def camera_from_calibration(name: str, calib: CalibrationMessage, frame_id: str,
     rectification R only matters for rectified image topics, which we do not read.
     """
     K = np.asarray(calib.K, dtype=np.float64).reshape(3, 3)
-    if not (np.all(np.isfinite(K)) and K[0, 0] > 0 and K[1, 1] > 0 and K[2, 2] != 0):
-        if np.any(calib.P) and calib.P[0, 0] > 0:
-            K = np.asarray(calib.P[:, :3], dtype=np.float64)
-        else:
-            raise CalibrationError(f"K has no positive focal length ({K.ravel().tolist()})")
+    if not np.any(K):  # K left empty: the convention is to take the left 3x3 of P
+        P = np.asarray(calib.P, dtype=np.float64).reshape(3, 4)
+        if not (np.all(np.isfinite(P)) and P[0, 0] > 0 and P[1, 1] > 0):
+            raise CalibrationError(f"K has no positive focal length ({K.ravel().tolist()}) and P none either")
+        K = P[:, :3].copy()
+    if not np.all(np.isfinite(K)):
+        raise CalibrationError(f"K holds NaN or infinite values ({K.ravel().tolist()})")
+    if not (K[0, 0] > 0 and K[1, 1] > 0 and K[2, 2] != 0):
+        raise CalibrationError(f"K has no positive focal length ({K.ravel().tolist()})")
     K = K / K[2, 2]
     model, D = normalize_distortion(calib.distortion_model, calib.D)
-    return CameraModel(name=name, width=int(calib.width), height=int(calib.height), K=K, D=D,
-                       distortion_model=model, R_world_to_cam=R_world_to_cam,
-                       t_world_to_cam=t_world_to_cam, frame_id=frame_id)
+    camera = CameraModel(name=name, width=int(calib.width), height=int(calib.height), K=K, D=D,
+                         distortion_model=model, R_world_to_cam=R_world_to_cam,
+                         t_world_to_cam=t_world_to_cam, frame_id=frame_id)
+    check_camera(camera)
+    return camera
+
+
+def check_camera(camera: CameraModel) -> None:
+    """A camera model the maths can use: finite K, D, R, t, positive focal lengths, a rotation R.
+
+    Raises ``CalibrationError`` saying which value is wrong."""
+    K = np.asarray(camera.K, dtype=np.float64)
+    if camera.has_intrinsics or np.any(K):
+        if not np.all(np.isfinite(K)):
+            raise CalibrationError(f"K holds NaN or infinite values ({K.ravel().tolist()})")
+        if not (K[0, 0] > 0 and K[1, 1] > 0):
+            raise CalibrationError(f"K has no positive focal length (fx {K[0, 0]}, fy {K[1, 1]})")
+    D = np.asarray(camera.D, dtype=np.float64)
+    if D.size and not np.all(np.isfinite(D)):
+        raise CalibrationError(f"distortion D holds NaN or infinite values ({D.ravel().tolist()})")
+    for label, value in (("R", camera.R_world_to_cam), ("t", camera.t_world_to_cam)):
+        if value is not None and not np.all(np.isfinite(np.asarray(value, dtype=np.float64))):
+            raise CalibrationError(f"the extrinsics' {label} (from TF) holds NaN or infinite values")
+    if camera.R_world_to_cam is not None:
+        R = np.asarray(camera.R_world_to_cam, dtype=np.float64)
+        if np.abs(R @ R.T - np.eye(3)).max() > 1e-3:
+            raise CalibrationError("the extrinsics' R (from TF) is not a rotation")
 
 
 def uncalibrated_camera(name: str, width: int, height: int, frame_id: str) -> CameraModel:

@@ -6,7 +6,12 @@ from typing import TYPE_CHECKING, Any
 
 from mvhmr_logs.errors import ConfigError, InputError
 from mvhmr_logs.ingest import messages as M
-from mvhmr_logs.ingest.calibration import CalibrationError, camera_from_calibration, uncalibrated_camera
+from mvhmr_logs.ingest.calibration import (
+    CalibrationError,
+    camera_from_calibration,
+    check_camera,
+    uncalibrated_camera,
+)
 from mvhmr_logs.ingest.images import decode_compressed, decode_raw, normalize_format
 from mvhmr_logs.ingest.naming import (
     CameraStream,
@@ -95,6 +100,7 @@ def discover(rec: Recording) -> None:
 
     used_calibs: set[str] = set()
     mismatched: dict[str, str] = {}
+    unusable: dict[str, str] = {}  # camera → why its model cannot be used (left out, with a warning)
     for ns, st in streams.items():
         match = calib_by_ns.get(ns) or calib_by_frame.get(st.frame_id)
         frame = st.frame_id or (match[1].frame_id.lstrip("/") if match else "") or st.name
@@ -112,7 +118,8 @@ def discover(rec: Recording) -> None:
             try:
                 cam = camera_from_calibration(st.name, cal, frame, R, t)
             except CalibrationError as error:
-                raise InputError(f"{rec.path}: {info.topic}: {error}") from None
+                unusable[st.name] = f"{info.topic}: {error}"
+                cam = uncalibrated_camera(st.name, st.width, st.height, frame)
             if cam.width == 0 or cam.height == 0:
                 cam = CameraModel(**{**cam.__dict__, "width": st.width, "height": st.height})
             elif (cam.width, cam.height) != (st.width, st.height):
@@ -125,6 +132,10 @@ def discover(rec: Recording) -> None:
             cam = uncalibrated_camera(st.name, st.width, st.height, frame)
             if R is not None:
                 cam = CameraModel(**{**cam.__dict__, "R_world_to_cam": R, "t_world_to_cam": t})
+                try:
+                    check_camera(cam)
+                except CalibrationError as error:
+                    unusable[st.name] = f"TF: {error}"
         rec.streams[st.name] = st
         rec.cameras[st.name] = cam
     for info in calibs:
@@ -142,11 +153,25 @@ def discover(rec: Recording) -> None:
     rec.cameras = {c: rec.cameras[c] for c in rec.all_cameras}
     rec.all_models = dict(rec.cameras)
     _select(rec)
+    _leave_out_unusable(rec, unusable)
     _check_views(rec)
     for name in rec.cameras:
         if name in mismatched:
             raise InputError(mismatched[name])
     _warn_missing(rec, world, tree)
+
+
+def _leave_out_unusable(rec: Recording, unusable: dict[str, str]) -> None:
+    """Cameras whose calibration or pose holds NaN / infinite values or no positive focal length are
+    left out, each with a warning saying why; an error when that leaves no camera."""
+    bad = {c: why for c, why in unusable.items() if c in rec.cameras}
+    if bad and len(bad) == len(rec.cameras):
+        first = next(iter(bad.items()))
+        raise InputError(f"{rec.path}: no usable camera: camera {first[0]}: {first[1]}"
+                         + (f" (and {len(bad) - 1} more)" if len(bad) > 1 else ""))
+    for name, why in bad.items():
+        rec.warnings.append(f"camera {name} left out: {why}")
+        del rec.cameras[name]
 
 
 def _image_streams(rec: Recording, images: list[ChannelInfo]) -> dict[str, CameraStream]:
