@@ -214,3 +214,68 @@ def test_smooth_edge_cases(tmp_path: Path) -> None:
     assert not list(tmp_path.glob("*.tmp")) and not list(folder.iterdir())
     done = run_cli("smooth", str(good), "-o", str(tmp_path / "smoothed.parquet"))
     assert done.returncode == 0, done.stderr
+
+
+# -- damage that used to be silent or misreported ----------------------------------------------------------
+def _chunks(data: bytes) -> list[tuple[int, int]]:
+    pos, out = 8, []
+    while pos + 9 <= len(data):
+        op, (length,) = data[pos], struct.unpack_from("<Q", data, pos + 1)
+        if op == 0x06:
+            out.append((pos, 9 + length))
+        if op == 0x02:
+            break
+        pos += 9 + length
+    return out
+
+
+def test_a_removed_chunk_is_a_warning_that_data_is_missing(tmp_path: Path, sample: Path) -> None:
+    data = sample.read_bytes()
+    start, length = _chunks(data)[len(_chunks(data)) // 2]
+    path = tmp_path / "dropped.mcap"
+    path.write_bytes(data[:start] + data[start + length:])
+    rec = open_recording(path, IngestOptions(min_views=1))
+    assert any("messages its statistics count are missing" in w for w in rec.warnings), rec.warnings
+    assert not any("missing" in w for w in open_recording(sample).warnings)
+
+
+def test_a_damaged_summary_is_not_called_a_truncation(tmp_path: Path, sample: Path) -> None:
+    data = bytearray(sample.read_bytes())
+    summary_start = struct.unpack_from("<Q", data, len(data) - 8 - 29 + 9)[0]
+    for k in range(8):
+        data[summary_start + 1 + k] ^= 0xFF  # the first summary record's length
+    path = tmp_path / "summary.mcap"
+    path.write_bytes(bytes(data))
+    rec = open_recording(path, IngestOptions(min_views=1))
+    assert len(list(rec.iter_framesets())) == 4  # every frame set: the data section is whole
+    assert any(f"summary section is damaged at byte {summary_start}" in w for w in rec.warnings), rec.warnings
+    assert not any("truncated" in w for w in rec.warnings)
+
+
+def test_a_huge_raw_image_is_refused_with_its_reason(tmp_path: Path) -> None:
+    from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
+
+    path = tmp_path / "huge.mcap"
+    cams = ring_cameras(2)
+    with FoxgloveMcapWriter(path) as w:
+        for f in range(2):
+            t = T0 + f * 33_000_000
+            for i, cam in enumerate(cams):
+                if cam.name == "cam02":
+                    msg = RawImage(width=100_000, height=100_000, encoding="rgb8", step=300_000,
+                                   data=b"\x00" * 64)
+                    msg.timestamp.FromNanoseconds(t)
+                    w.write_message("/cam02/image", msg, t)
+                else:
+                    w.write_image(cam.name, sample_image(i, f, cam.width, cam.height), t)
+    rec = open_recording(path, IngestOptions(min_views=1))
+    assert list(rec.cameras) == ["cam01"]  # left out, saying why
+    assert any("/cam02/image" in w and "100000x100000 rgb8 needs 30000000000" in w for w in rec.warnings)
+
+
+def test_cameras_far_apart_in_time_are_a_warning(tmp_path: Path) -> None:
+    path = tmp_path / "apart.mcap"
+    write_sample_recording(path, n_frames=3, lag_ms={"cam02": 100_000.0})
+    rec = open_recording(path, IngestOptions(min_views=1))
+    rec.summary()
+    assert any("/cam02/" in w and "100.0 s after" in w for w in rec.warnings), rec.warnings

@@ -195,6 +195,7 @@ class Recording:
         for name in empty if len(empty) < len(self.cameras) else ():
             self.warnings.append(f"{self.streams[name].topic}: camera {name} has zero frames in the "
                                  f"selected time range")
+        self.warnings += clock_warnings({self.streams[n].topic: s for n, s in scan.stamps.items()})
         tol = None if self.options.tolerance_ms is None else int(round(self.options.tolerance_ms * 1e6))
         grouped = group(scan.stamps, tolerance_ns=tol)
         lo_w, hi_w = self._window()
@@ -236,7 +237,7 @@ class Recording:
                 img = M.read_image(stream.schema_name, decode_msg(data))
             except Exception as error:  # noqa: BLE001 - the decoder packages raise their own types
                 raise InputError(f"{path}: {stream.topic}: message at log time {log_time} ns does not "
-                                 f"decode ({type(error).__name__})") from None
+                                 f"decode ({type(error).__name__}: {str(error)[:120]})") from None
             try:
                 if img.compressed:
                     rgb = decode_compressed(img.data)
@@ -400,6 +401,22 @@ class Recording:
             "skipped_topics": self.skipped,
             "warnings": list(dict.fromkeys(self.warnings)),
         }
+
+
+def clock_warnings(stamps_by_topic: dict[str, np.ndarray], limit_s: float = 1.0) -> list[str]:
+    """A warning per camera whose first stamp is more than ``limit_s`` from the others' median: its
+    clock is off (or it started late), and frame sets pair its frames with the wrong moments."""
+    firsts = {topic: int(s[0]) for topic, s in stamps_by_topic.items() if s.size}
+    if len(firsts) < 2:
+        return []
+    out = []
+    for topic, first in firsts.items():
+        others = [v for t, v in firsts.items() if t != topic]
+        gap_s = (first - float(np.median(others))) / 1e9
+        if abs(gap_s) > limit_s:
+            out.append(f"{topic}: its first stamp is {abs(gap_s):.1f} s {'after' if gap_s > 0 else 'before'} "
+                       "the other cameras' (clocks not synchronised, or a late start?)")
+    return out
 
 
 # ----------------------------------------------------------------------------------------------

@@ -18,7 +18,7 @@ from typing import Any
 
 from mcap.exceptions import InvalidMagic, McapError
 from mcap.reader import SeekingReader
-from mcap.records import Channel, Message, Metadata, Schema
+from mcap.records import Channel, DataEnd, Message, Metadata, Schema, Statistics
 from mcap.stream_reader import StreamReader
 from mcap.summary import Summary
 
@@ -54,6 +54,8 @@ class McapSource:
     indexed: bool = False
     truncated_at: int | None = None
     broken: str = ""  # why the linear reader stopped at ``truncated_at`` when it is not a plain cut
+    summary_damaged_at: int | None = None  # linear read: the data section ended whole, the summary did not
+    _stated: Statistics | None = None  # linear read: the Statistics record of the summary, when readable
     warnings: list[str] = field(default_factory=list)
     metadata: list[Metadata] = field(default_factory=list)
     _factories: list[Any] = field(default_factory=decoder_factories)
@@ -114,8 +116,19 @@ class McapSource:
                 self.end_ns = t if self.end_ns is None else max(self.end_ns, t)
             elif isinstance(record, Metadata):
                 self.metadata.append(record)
+            elif isinstance(record, Statistics):
+                self._stated = record
         for cid, info in self.channels.items():
             info.message_count = counts.get(cid, 0)
+        read, stated = sum(counts.values()), self._stated.message_count if self._stated else None
+        if stated is not None and read < stated:
+            self.warnings.append(
+                f"{self.path}: {stated - read} of the {stated} messages its statistics count are missing "
+                f"(a chunk removed or damaged); the frame sets there are left out")
+        if self.summary_damaged_at is not None:
+            self.warnings.append(
+                f"{self.path}: its summary section is damaged at byte {self.summary_damaged_at} (index not "
+                f"usable); the data section is whole and was read linearly ({read} messages)")
         if self.truncated_at is not None and self.broken:
             self.warnings.append(
                 f"{self.path}: corrupt chunk or record at byte {self.truncated_at} ({self.broken}); "
@@ -134,6 +147,7 @@ class McapSource:
             reader = StreamReader(f, skip_magic=False)
             records = reader.records
             offset = f.tell()
+            data_ended = False
             while True:
                 try:
                     record = next(records)
@@ -142,11 +156,15 @@ class McapSource:
                 except Exception as error:  # noqa: BLE001 - zstd/lz4/struct/record errors: the data ends
                     if isinstance(error, InvalidMagic) and offset > len(MAGIC):
                         return  # footer magic damaged after a complete data section: nothing lost
+                    if data_ended:
+                        self.summary_damaged_at = offset
+                        return
                     self.truncated_at = offset
                     if not isinstance(error, (McapError, struct.error, EOFError)):
                         self.broken = f"{type(error).__name__}: {str(error)[:120]}"
                     return
                 offset = f.tell()
+                data_ended |= isinstance(record, DataEnd)
                 if isinstance(record, Schema):
                     schemas[record.id] = record
                 elif isinstance(record, Channel) and record.id not in self.channels:
