@@ -279,3 +279,23 @@ def test_cameras_far_apart_in_time_are_a_warning(tmp_path: Path) -> None:
     rec = open_recording(path, IngestOptions(min_views=1))
     rec.summary()
     assert any("/cam02/" in w and "100.0 s after" in w for w in rec.warnings), rec.warnings
+
+
+def test_a_corrupt_indexed_chunk_is_named_by_its_byte(tmp_path: Path) -> None:
+    from mcap.reader import SeekingReader
+
+    path = tmp_path / "flip.mcap"
+    write_sample_recording(path, "foxglove", ring_cameras(2, width=160, height=120), n_frames=20, image="png",
+                           chunk_size=2048)
+    with open(path, "rb") as f:
+        chunks = SeekingReader(f).get_summary().chunk_indexes
+    chunk = chunks[len(chunks) // 2]
+    data = bytearray(path.read_bytes())
+    mid = chunk.chunk_start_offset + chunk.chunk_length // 2
+    data[mid : mid + 64] = bytes(64)
+    path.write_bytes(bytes(data))
+    with pytest.raises(InputError, match=f"corrupt chunk at byte {chunk.chunk_start_offset} "):
+        rec = open_recording(path)
+        for fs in rec.iter_framesets():
+            for img in fs.images.values():
+                img.decode()

@@ -193,8 +193,11 @@ class McapSource:
                             starting_at=start_ns, ending_before=end_ns):
                         yield self.channels[channel.id], message
                 except Exception as error:  # noqa: BLE001 - zstd/lz4/CRC/struct errors all mean corrupt data
-                    raise InputError(f"{self.path}: corrupt chunk ({type(error).__name__}: {error}); "
-                                     f"the file's data does not match its index") from None
+                    where = self._first_broken_chunk()
+                    at = f" at byte {where}" if where is not None else ""
+                    raise InputError(f"{self.path}: corrupt chunk{at} ({type(error).__name__}: "
+                                     f"{str(error)[:160]}); the file's data does not match its index"
+                                     ) from None
             return
         for record in self._linear_records():
             if not isinstance(record, Message):
@@ -209,6 +212,26 @@ class McapSource:
             if end_ns is not None and record.log_time >= end_ns:
                 continue
             yield info, record
+
+    def _first_broken_chunk(self) -> int | None:
+        """The byte offset of the first indexed chunk that does not read, decompress and pass its CRC
+        (only asked once reading has failed, to name where)."""
+        from mcap.reader import breakup_chunk
+        from mcap.records import Chunk
+
+        if self._summary is None:
+            return None
+        with open(self.path, "rb") as f:
+            for index in sorted(self._summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
+                try:
+                    f.seek(index.chunk_start_offset)
+                    record = next(StreamReader(f, skip_magic=True, emit_chunks=True).records)
+                    if not isinstance(record, Chunk):
+                        return index.chunk_start_offset
+                    breakup_chunk(record, validate_crc=True)
+                except Exception:  # noqa: BLE001 - any failure is the broken chunk
+                    return index.chunk_start_offset
+        return None
 
     def first_message(self, topic: str) -> Message | None:
         if topic in self._firsts:
