@@ -35,3 +35,23 @@ def test_200_mutants_no_crash_no_hang() -> None:
     assert counts["mutants"] == 200
     assert counts["crashes"] == 0 and counts["hangs"] == 0, counts
     assert counts["accepted"] > 0 and counts["refused"] > 0  # both outcomes exercised
+
+
+def test_a_damaged_ros2_schema_is_one_line(tmp_path: Path) -> None:
+    """Fuzz seeds 184 and 188 (a bit flip in a ROS 2 schema, base 2 of the first six bases) raised the
+    schema parser's ValueError; they are now one line naming the topic."""
+    import pytest
+
+    from mvhmr_logs.errors import InputError
+
+    fuzz = _tool()
+    bases = fuzz.write_bases(tmp_path)
+    for seed, topic in ((184, "/cam02/camera_info"), (188, "/cam01/image_raw/compressed")):
+        rng = np.random.default_rng(seed)
+        assert int(rng.integers(6)) == 2
+        kind, data = fuzz.mutate(bases[2], rng)
+        path = tmp_path / f"seed{seed}.mcap"
+        path.write_bytes(data)
+        with pytest.raises(InputError, match=f"corrupt message or schema on {topic} .*ValueError") as err:
+            fuzz.read_all(path)
+        assert kind == "bitflip" and "\n" not in str(err.value)

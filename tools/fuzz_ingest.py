@@ -2,9 +2,10 @@
 
     python tools/fuzz_ingest.py [--mutants 1000] [--seed 0] [--timeout-s 10] [--keep DIR]
 
-Bases are written by the project's own sample writer (``ingest/sample.py``): a few frames of two
-cameras in each flavour (Foxglove protobuf, ROS 2 CDR, ROS 1), JPEG and raw images, zstd and lz4
-chunks, small chunks so that a file holds several. Each mutant is one seeded mutation of one base:
+Bases are written by the project's own writers: a few frames of two cameras in each flavour of
+``ingest/sample.py`` (Foxglove protobuf, ROS 2 CDR, ROS 1) with JPEG and with raw images in zstd
+chunks, and a Foxglove one in lz4 chunks; small chunks, so that a file holds several. Each mutant
+is one seeded mutation of one base:
 bit flips, a truncation, inserted or zeroed bytes, a chunk swapped, dropped or duplicated, the
 header or the summary section damaged. It runs in a forked child with a time limit: open the
 recording, read its summary, iterate its frame sets decoding every image, read its annotations.
@@ -48,7 +49,8 @@ OUTCOMES = ("accepted", "refused", "crashes", "hangs")
 
 
 def write_bases(folder: Path) -> list[bytes]:
-    """The mutation bases: each flavour with JPEG and with raw images, zstd chunks (a few kB each)."""
+    """The mutation bases: each flavour with JPEG and with raw images (zstd chunks), and a Foxglove
+    one with lz4 chunks (a few kB each)."""
     bases = []
     cams = ring_cameras(2, width=16, height=12)
     for i, flavour in enumerate(FLAVOURS):
@@ -57,7 +59,24 @@ def write_bases(folder: Path) -> list[bytes]:
             write_sample_recording(path, flavour=flavour, cameras=cams, n_frames=4, image=image,
                                    chunk_size=1024, seed=i)
             bases.append(path.read_bytes())
+    bases.append(_lz4_base(folder / "base-foxglove-lz4.mcap", cams))
     return bases
+
+
+def _lz4_base(path: Path, cams) -> bytes:
+    """A Foxglove base with lz4 chunks (the sample writer's are zstd)."""
+    from mvhmr_logs.ingest.sample import sample_image
+    from mvhmr_logs.ingest.writer import FoxgloveMcapWriter
+
+    t0 = 1_700_000_000_000_000_000
+    with FoxgloveMcapWriter(path, chunk_size=1024, compression="lz4") as w:
+        w.write_camera_extrinsics(cams, t0 - 5_000_000)
+        for f in range(4):
+            for i, cam in enumerate(cams):
+                t = t0 + f * 33_333_333
+                w.write_calibration(cam, t)
+                w.write_image(cam.name, sample_image(i, f, cam.width, cam.height), t)
+    return path.read_bytes()
 
 
 def _records(data: bytes) -> list[tuple[int, int, int]]:

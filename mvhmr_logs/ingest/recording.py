@@ -31,6 +31,7 @@ from mvhmr_logs.types import CameraModel, FrameSet, LazyImage
 TIME_SOURCES = ("header", "log")
 # Frames this far outside a --start/--end window are still read so that sets at the edges stay whole.
 _WINDOW_MARGIN_NS = 500_000_000
+_INT64_END = 1 << 63  # stamps are held as int64 ns; a damaged uint64 stamp beyond it is a broken message
 
 
 @dataclass(frozen=True)
@@ -164,6 +165,8 @@ class Recording:
             counters[name] += 1
             try:
                 stamp = self._stamp(stream, info, message)
+                if not (0 <= stamp < _INT64_END and 0 <= int(message.log_time) < _INT64_END):
+                    raise ValueError(f"time stamp {stamp} / log time {message.log_time} ns out of range")
             except Exception as error:  # noqa: BLE001 - a broken message is skipped, not fatal
                 broken.setdefault(name, [0, message.log_time, f"{type(error).__name__}: {error}"])[0] += 1
                 continue
