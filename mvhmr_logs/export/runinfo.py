@@ -16,6 +16,8 @@ from typing import Any
 import numpy as np
 
 from mvhmr_logs import __version__
+from mvhmr_logs.errors import writing_to
+from mvhmr_logs.ingest.bad_frames import decode_warnings
 
 
 @dataclass
@@ -121,7 +123,11 @@ def write_run_json(
         "views_dropped": {c: dict(r) for c, r in sorted(stats.views_dropped.items())},
         **(extra or {}),
     }
+    left_out = decode_warnings(stats.skipped)  # said where the run ends; run.json lists them too
+    if left_out:
+        data["warnings"] = [*data.get("warnings", []), *left_out]
     tmp = Path(path).with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(data, indent=2, default=str))
-    os.replace(tmp, path)
+    with writing_to(tmp):
+        tmp.write_text(json.dumps(data, indent=2, default=str))
+        os.replace(tmp, path)
     return data

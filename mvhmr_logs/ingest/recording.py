@@ -9,6 +9,7 @@ hold the still-encoded message and decode on demand.
 from __future__ import annotations
 
 import functools
+import math
 from array import array
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
@@ -24,11 +25,13 @@ from mvhmr_logs.ingest.images import ImageDecodeError, decode_compressed, decode
 from mvhmr_logs.ingest.naming import CameraStream
 from mvhmr_logs.ingest.source import ChannelInfo, McapSource
 from mvhmr_logs.ingest.sync import ABSENT, SyncResult, SyncTable, count_sets, frame_rate, group, row_medians
+from mvhmr_logs.ingest.transforms import TFCycleError
 from mvhmr_logs.types import CameraModel, FrameSet, LazyImage
 
 TIME_SOURCES = ("header", "log")
 # Frames this far outside a --start/--end window are still read so that sets at the edges stay whole.
 _WINDOW_MARGIN_NS = 500_000_000
+_INT64_END = 1 << 63  # stamps are held as int64 ns; a damaged uint64 stamp beyond it is a broken message
 
 
 @dataclass(frozen=True)
@@ -52,6 +55,10 @@ class IngestOptions:
     tolerance_ms: float | None = None
 
     def validate(self) -> None:
+        limits = (("--start", self.start_s), ("--end", self.end_s), ("sync tolerance", self.tolerance_ms))
+        for flag, value in limits:
+            if value is not None and not math.isfinite(value):
+                raise ConfigError(f"{flag} must be a finite number, got {value}")
         if self.time_source not in TIME_SOURCES:
             raise ConfigError(f"--time-source must be one of {', '.join(TIME_SOURCES)}, "
                               f"not {self.time_source!r}")
@@ -158,6 +165,8 @@ class Recording:
             counters[name] += 1
             try:
                 stamp = self._stamp(stream, info, message)
+                if not (0 <= stamp < _INT64_END and 0 <= int(message.log_time) < _INT64_END):
+                    raise ValueError(f"time stamp {stamp} / log time {message.log_time} ns out of range")
             except Exception as error:  # noqa: BLE001 - a broken message is skipped, not fatal
                 broken.setdefault(name, [0, message.log_time, f"{type(error).__name__}: {error}"])[0] += 1
                 continue
@@ -189,6 +198,7 @@ class Recording:
         for name in empty if len(empty) < len(self.cameras) else ():
             self.warnings.append(f"{self.streams[name].topic}: camera {name} has zero frames in the "
                                  f"selected time range")
+        self.warnings += clock_warnings({self.streams[n].topic: s for n, s in scan.stamps.items()})
         tol = None if self.options.tolerance_ms is None else int(round(self.options.tolerance_ms * 1e6))
         grouped = group(scan.stamps, tolerance_ns=tol)
         lo_w, hi_w = self._window()
@@ -230,7 +240,7 @@ class Recording:
                 img = M.read_image(stream.schema_name, decode_msg(data))
             except Exception as error:  # noqa: BLE001 - the decoder packages raise their own types
                 raise InputError(f"{path}: {stream.topic}: message at log time {log_time} ns does not "
-                                 f"decode ({type(error).__name__})") from None
+                                 f"decode ({type(error).__name__}: {str(error)[:120]})") from None
             try:
                 if img.compressed:
                     rgb = decode_compressed(img.data)
@@ -396,6 +406,22 @@ class Recording:
         }
 
 
+def clock_warnings(stamps_by_topic: dict[str, np.ndarray], limit_s: float = 1.0) -> list[str]:
+    """A warning per camera whose first stamp is more than ``limit_s`` from the others' median: its
+    clock is off (or it started late), and frame sets pair its frames with the wrong moments."""
+    firsts = {topic: int(s[0]) for topic, s in stamps_by_topic.items() if s.size}
+    if len(firsts) < 2:
+        return []
+    out = []
+    for topic, first in firsts.items():
+        others = [v for t, v in firsts.items() if t != topic]
+        gap_s = (first - float(np.median(others))) / 1e9
+        if abs(gap_s) > limit_s:
+            out.append(f"{topic}: its first stamp is {abs(gap_s):.1f} s {'after' if gap_s > 0 else 'before'} "
+                       "the other cameras' (clocks not synchronised, or a late start?)")
+    return out
+
+
 # ----------------------------------------------------------------------------------------------
 def open_recording(path: str | Path, options: IngestOptions | None = None) -> Recording:
     """Open ``path`` and discover its cameras (cheap: reads first messages, calibration and TF only).
@@ -412,5 +438,8 @@ def open_recording(path: str | Path, options: IngestOptions | None = None) -> Re
         if options.start_s >= duration:
             raise ConfigError(f"--start {options.start_s:g} s is past the end of {source.path} "
                               f"({duration:.3f} s long)")
-    discover(rec)
+    try:
+        discover(rec)
+    except TFCycleError as error:
+        raise InputError(f"{source.path}: {error}") from None
     return rec

@@ -18,7 +18,7 @@ from typing import Any
 
 from mcap.exceptions import InvalidMagic, McapError
 from mcap.reader import SeekingReader
-from mcap.records import Channel, Message, Metadata, Schema
+from mcap.records import Channel, DataEnd, Message, Metadata, Schema, Statistics
 from mcap.stream_reader import StreamReader
 from mcap.summary import Summary
 
@@ -53,6 +53,9 @@ class McapSource:
     end_ns: int | None = None
     indexed: bool = False
     truncated_at: int | None = None
+    broken: str = ""  # why the linear reader stopped at ``truncated_at`` when it is not a plain cut
+    summary_damaged_at: int | None = None  # linear read: the data section ended whole, the summary did not
+    _stated: Statistics | None = None  # linear read: the Statistics record of the summary, when readable
     warnings: list[str] = field(default_factory=list)
     metadata: list[Metadata] = field(default_factory=list)
     _factories: list[Any] = field(default_factory=decoder_factories)
@@ -83,7 +86,7 @@ class McapSource:
                 summary = reader.get_summary()
                 if summary is not None and summary.chunk_indexes:
                     src.metadata = list(reader.iter_metadata())
-        except (McapError, struct.error, ValueError, OSError, KeyError):
+        except Exception:  # noqa: BLE001 - a damaged summary (any library error): read the file linearly
             summary = None
         if summary is not None and summary.chunk_indexes:
             src.indexed = True
@@ -113,9 +116,24 @@ class McapSource:
                 self.end_ns = t if self.end_ns is None else max(self.end_ns, t)
             elif isinstance(record, Metadata):
                 self.metadata.append(record)
+            elif isinstance(record, Statistics):
+                self._stated = record
         for cid, info in self.channels.items():
             info.message_count = counts.get(cid, 0)
-        if self.truncated_at is not None:
+        read, stated = sum(counts.values()), self._stated.message_count if self._stated else None
+        if stated is not None and read < stated:
+            self.warnings.append(
+                f"{self.path}: {stated - read} of the {stated} messages its statistics count are missing "
+                f"(a chunk removed or damaged); the frame sets there are left out")
+        if self.summary_damaged_at is not None:
+            self.warnings.append(
+                f"{self.path}: its summary section is damaged at byte {self.summary_damaged_at} (index not "
+                f"usable); the data section is whole and was read linearly ({read} messages)")
+        if self.truncated_at is not None and self.broken:
+            self.warnings.append(
+                f"{self.path}: corrupt chunk or record at byte {self.truncated_at} ({self.broken}); "
+                f"read the {sum(counts.values())} messages before it, the rest of the file is left out")
+        elif self.truncated_at is not None:
             self.warnings.append(
                 f"{self.path}: truncated MCAP (no summary; data ends in a broken record at byte offset "
                 f"{self.truncated_at}); read the {sum(counts.values())} messages before it")
@@ -129,17 +147,24 @@ class McapSource:
             reader = StreamReader(f, skip_magic=False)
             records = reader.records
             offset = f.tell()
+            data_ended = False
             while True:
                 try:
                     record = next(records)
                 except StopIteration:
                     return
-                except (McapError, struct.error, ValueError, EOFError, OSError) as error:
+                except Exception as error:  # noqa: BLE001 - zstd/lz4/struct/record errors: the data ends
                     if isinstance(error, InvalidMagic) and offset > len(MAGIC):
                         return  # footer magic damaged after a complete data section: nothing lost
+                    if data_ended:
+                        self.summary_damaged_at = offset
+                        return
                     self.truncated_at = offset
+                    if not isinstance(error, (McapError, struct.error, EOFError)):
+                        self.broken = f"{type(error).__name__}: {str(error)[:120]}"
                     return
                 offset = f.tell()
+                data_ended |= isinstance(record, DataEnd)
                 if isinstance(record, Schema):
                     schemas[record.id] = record
                 elif isinstance(record, Channel) and record.id not in self.channels:
@@ -168,8 +193,11 @@ class McapSource:
                             starting_at=start_ns, ending_before=end_ns):
                         yield self.channels[channel.id], message
                 except Exception as error:  # noqa: BLE001 - zstd/lz4/CRC/struct errors all mean corrupt data
-                    raise InputError(f"{self.path}: corrupt chunk ({type(error).__name__}: {error}); "
-                                     f"the file's data does not match its index") from None
+                    where = self._first_broken_chunk()
+                    at = f" at byte {where}" if where is not None else ""
+                    raise InputError(f"{self.path}: corrupt chunk{at} ({type(error).__name__}: "
+                                     f"{str(error)[:160]}); the file's data does not match its index"
+                                     ) from None
             return
         for record in self._linear_records():
             if not isinstance(record, Message):
@@ -184,6 +212,26 @@ class McapSource:
             if end_ns is not None and record.log_time >= end_ns:
                 continue
             yield info, record
+
+    def _first_broken_chunk(self) -> int | None:
+        """The byte offset of the first indexed chunk that does not read, decompress and pass its CRC
+        (only asked once reading has failed, to name where)."""
+        from mcap.reader import breakup_chunk
+        from mcap.records import Chunk
+
+        if self._summary is None:
+            return None
+        with open(self.path, "rb") as f:
+            for index in sorted(self._summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
+                try:
+                    f.seek(index.chunk_start_offset)
+                    record = next(StreamReader(f, skip_magic=True, emit_chunks=True).records)
+                    if not isinstance(record, Chunk):
+                        return index.chunk_start_offset
+                    breakup_chunk(record, validate_crc=True)
+                except Exception:  # noqa: BLE001 - any failure is the broken chunk
+                    return index.chunk_start_offset
+        return None
 
     def first_message(self, topic: str) -> Message | None:
         if topic in self._firsts:
