@@ -313,3 +313,25 @@ def test_uncalibrated_views_keep_the_detectors_sides_when_shapes_cannot_tell() -
     for det in dets:
         loose.update(det, cameras)
     assert loose.stats.swaps_corrected > 0
+
+
+def test_a_view_that_sees_only_someone_else_is_left_out_not_fused() -> None:
+    """Each view's detector reports one person: three views the subject, one a neighbour 1.2 m beside
+    them (a detector finding the dominant person per view, as in the corpus's three_side_by_side).
+    Some camera pairs agree with the neighbour along their epipolar lines; the three subject views do
+    not, so the neighbour's view is dropped instead of being fused into a body of neither."""
+    cameras = ring_cameras()
+    subject, neighbour = body_points(0.0, SUBJECT_AT), body_points(0.0, np.array([0.0, 1.2, 0.0]))
+    # cam01 and cam03 look across the gap between the two (cam02 and cam04 along it: there the neighbour
+    # hides the subject, and the two agree in the image)
+    for wrong in (("cam01",), ("cam03",)):
+        selector = SubjectSelector(NAMES)
+        for f in range(3):
+            per_camera = {
+                name: (view_of(neighbour if name in wrong else subject, camera, 2 if name in wrong else 1),)
+                for name, camera in cameras.items()
+            }
+            out = selector.update(Detections(f, per_camera), cameras)
+            chosen = {name: out.subject(name).track_id for name in cameras if out.subject(name) is not None}
+            assert set(chosen.values()) == {1}, (wrong, f, chosen)
+            assert set(chosen) == set(cameras) - set(wrong), (wrong, f, chosen)

@@ -337,10 +337,36 @@ class SubjectSelector:
             return {}
         if len(picks) >= 2 and self.fix_swaps:
             picks = self._fix_swaps_calibrated(picks, geo)
+        picks = self._without_other_people(picks, geo)
         if len(picks) >= 2:
             self._points3d = self._triangulate(picks, geo)
             self._points3d_frame = frame
         return picks
+
+    def _without_other_people(self, picks: dict[str, PersonDetection],
+                              geo: dict[str, _ViewGeometry]) -> dict[str, PersonDetection]:
+        """With three views or more whose triangulation some view's person is off (median reprojection
+        error above ``track_gate_rel`` box heights, the better of as is and mirrored), drop the view whose
+        removal leaves the others agreeing best, and again while three or more remain: someone standing
+        beside the subject, along the epipolar lines of a camera pair, agrees with the subject in that pair
+        (the depth absorbs it), and fusing the two gives a body of neither."""
+        picks = dict(picks)
+        while len(picks) >= 3 and self._disagreement(picks, geo) > self.config.track_gate_rel:
+            rest = {view: self._disagreement({v: p for v, p in picks.items() if v != view}, geo)
+                    for view in picks}
+            del picks[min(rest, key=lambda view: rest[view])]
+        return picks
+
+    def _disagreement(self, picks: dict[str, PersonDetection], geo: dict[str, _ViewGeometry]) -> float:
+        """The largest reprojection error (box heights) of a view's person on the views' triangulation."""
+        points = self._triangulate(picks, geo)
+        errors = [
+            min(geo[view].reprojection_rel(points, kp, self.config.min_confidence)
+                for kp in (person.keypoints, person.keypoints[self.flip]))
+            for view, person in picks.items()
+        ]
+        finite = [e for e in errors if np.isfinite(e)]
+        return max(finite) if finite else 0.0
 
     def match_costs(self, camera: CameraModel, persons: Sequence[PersonDetection], frame: int) -> np.ndarray:
         """Per person in ``camera``: how far (median reprojection error / box height, the better of as
