@@ -77,6 +77,7 @@ def rows_for(body, params: dict[str, np.ndarray], frames: np.ndarray, person_id:
                 reprojection_error_px=2.0,
                 tta_steps=10,
                 loss_final=1.0,
+                joints_observed=np.ones(len(joints3d[i]), dtype=bool),
             )
         )
     return rows

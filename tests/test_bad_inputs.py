@@ -197,7 +197,8 @@ def _tracks(path: Path, stamps: list[int]) -> Path:
                          frame_of_reference="world", global_orient=np.zeros(3), body_pose=np.zeros(6),
                          shape=np.zeros(2),
                          transl=np.array([0.01 * i, 0, 0.9]), joints3d=np.zeros((2, 3)), views=("cam01",),
-                         reprojection_error_px=1.0, tta_steps=10, loss_final=1.0)
+                         reprojection_error_px=1.0, tta_steps=10, loss_final=1.0,
+                         joints_observed=np.ones(2, dtype=bool))
             for i, s in enumerate(stamps)]
     pq.write_table(rows_to_table(rows), path)
     return path
