@@ -28,8 +28,14 @@ import numpy as np
 import torch
 
 from mvhmr_logs.body.base import BodyModel
-from mvhmr_logs.eval.appearance import body_vertex_colors
-from mvhmr_logs.eval.demo import CROSSING_BEYOND_M, PEOPLE_SPACING_M, T0_NS, demo_motion, truth_frame
+from mvhmr_logs.eval.demo import (
+    CROSSING_BEYOND_M,
+    PEOPLE_SPACING_M,
+    T0_NS,
+    demo_motion,
+    people_colors,
+    truth_frame,
+)
 from mvhmr_logs.eval.poses import body_pose_from_dofs, sample_shape
 from mvhmr_logs.eval.render import Mesh, Renderer, floor_mesh
 from mvhmr_logs.eval.rigs import make_rig
@@ -110,12 +116,7 @@ def write_scene(scene: Scene, out_dir: str | Path, body: BodyModel) -> Path:
         meshes_static.append(_desk(posed[0], motions[0]))
     everyone = np.concatenate([v[:: max(1, len(v) // 1500)] for person in posed for _, v, _ in person])
     upright = make_rig(rng, scene.cameras, scene.rig, everyone, margin_px=25.0)
-    frames = body_frames(body)
-    rest = {k: v.numpy() for k, v in body.zero_params().items()}
-    colors = []
-    for motion in motions:
-        rest_j, rest_v, _ = pose_body(body, {**rest, "shape": motion[0]["shape"]})
-        colors.append(body_vertex_colors(body, frames, rest_v, rest_j, rng))
+    colors = people_colors(body, motions, rng)
     turns = scene.quarter_turns or (0,) * scene.cameras
     lens = {n: _with_lens(c, scene.distortion) for n, c in upright.items()}
     written = {n: _turned(c, k) for (n, c), k in zip(lens.items(), turns, strict=True)}

@@ -139,12 +139,7 @@ def write_demo_recording(
     posed = [[pose_body(body, p) for p in motion] for motion in motions]
     all_verts = np.concatenate([v[:: max(1, len(v) // 1500)] for person in posed for _, v, _ in person])
     cameras = make_rig(rng, 4, "pose2sim", all_verts, margin_px=25.0)
-    frames = body_frames(body)
-    rest_params = {k: v.numpy() for k, v in body.zero_params().items()}
-    colors = []
-    for motion in motions:
-        rest_j, rest_v, _ = pose_body(body, {**rest_params, "shape": motion[0]["shape"]})
-        colors.append(body_vertex_colors(body, frames, rest_v, rest_j, rng))
+    colors = people_colors(body, motions, rng)
     faces = body.faces.cpu().numpy()
     floor = floor_mesh(center_xy=(0.0, 0.0), size_m=40.0, tiles=80)
     names = ("root", *body.body_pose_joint_names)
@@ -204,6 +199,18 @@ def write_demo_recording(
     for r in renderers.values():
         r.release()
     return DemoRecording(path, cameras, truth, time.perf_counter() - t_start)
+
+
+def people_colors(body: BodyModel, motions: list[list[dict]], rng: np.random.Generator) -> list[np.ndarray]:
+    """Each person's skin, hair and clothes as vertex colours (``appearance.py``), drawn from ``rng``
+    in order, on their own rest shape (the first frame's)."""
+    frames = body_frames(body)
+    rest = {k: v.numpy() for k, v in body.zero_params().items()}
+    colors = []
+    for motion in motions:
+        rest_j, rest_v, _ = pose_body(body, {**rest, "shape": motion[0]["shape"]})
+        colors.append(body_vertex_colors(body, frames, rest_v, rest_j, rng))
+    return colors
 
 
 def truth_frame(index: int, t_ns: int, params: dict[str, np.ndarray], joints: np.ndarray) -> dict:
