@@ -35,6 +35,7 @@ from mvhmr_logs.eval.demo import (
     demo_motion,
     people_colors,
     truth_frame,
+    truth_header,
 )
 from mvhmr_logs.eval.poses import body_pose_from_dofs, sample_shape
 from mvhmr_logs.eval.render import Mesh, Renderer, floor_mesh
@@ -120,7 +121,7 @@ def write_scene(scene: Scene, out_dir: str | Path, body: BodyModel) -> Path:
     turns = scene.quarter_turns or (0,) * scene.cameras
     lens = {n: _with_lens(c, scene.distortion) for n, c in upright.items()}
     written = {n: _turned(c, k) for (n, c), k in zip(lens.items(), turns, strict=True)}
-    truth = _truth_header(body, written)
+    truth = truth_header(body, written, scene.people - 1)
     faces = body.faces.cpu().numpy()
     renderers: dict[tuple[int, int], Renderer] = {}
     with _writer(scene.encoding, path) as writer:
@@ -140,7 +141,6 @@ def write_scene(scene: Scene, out_dir: str | Path, body: BodyModel) -> Path:
         writer.write_metadata("corpus", {"scene": scene.name, "notes": scene.notes, "seed": str(scene.seed)})
     for r in renderers.values():
         r.release()
-    truth["other_people"] = truth["other_people"][: scene.people - 1]
     path.with_suffix(TRUTH_SUFFIX).write_text(json.dumps(truth))
     return path
 
@@ -318,25 +318,3 @@ def _writer(encoding: str, path: Path) -> Any:
         "ros1": Ros1McapWriter,
     }
     return kinds[encoding](path)
-
-
-def _truth_header(body: BodyModel, cameras: dict[str, CameraModel]) -> dict:
-    return {
-        "body_model": body.name,
-        "frame_of_reference": "world",
-        "joint_names": ["root", *body.body_pose_joint_names],
-        "shape_names": list(getattr(body, "shape_names", ())),
-        "cameras": {
-            n: {
-                "R_world_to_cam": c.R_world_to_cam.tolist(),
-                "t_world_to_cam": c.t_world_to_cam.tolist(),
-                "K": c.K.tolist(),
-                "D": np.asarray(c.D).tolist(),
-                "width": c.width,
-                "height": c.height,
-            }
-            for n, c in cameras.items()
-        },
-        "frames": [],
-        "other_people": [[] for _ in range(8)],
-    }

@@ -142,25 +142,7 @@ def write_demo_recording(
     colors = people_colors(body, motions, rng)
     faces = body.faces.cpu().numpy()
     floor = floor_mesh(center_xy=(0.0, 0.0), size_m=40.0, tiles=80)
-    names = ("root", *body.body_pose_joint_names)
-    truth = {
-        "body_model": body.name,
-        "frame_of_reference": "world",
-        "joint_names": list(names),
-        "shape_names": list(getattr(body, "shape_names", ())),
-        "cameras": {
-            n: {
-                "R_world_to_cam": c.R_world_to_cam.tolist(),
-                "t_world_to_cam": c.t_world_to_cam.tolist(),
-                "K": c.K.tolist(),
-                "width": c.width,
-                "height": c.height,
-            }
-            for n, c in cameras.items()
-        },
-        "frames": [],
-        "other_people": [[] for _ in motions[1:]],
-    }
+    truth = truth_header(body, cameras, len(motions) - 1)
     renderers: dict[tuple[int, int], Renderer] = {}
     with FoxgloveMcapWriter(path) as writer:
         writer.write_camera_extrinsics(list(cameras.values()), T0_NS - 5_000_000)
@@ -199,6 +181,33 @@ def write_demo_recording(
     for r in renderers.values():
         r.release()
     return DemoRecording(path, cameras, truth, time.perf_counter() - t_start)
+
+
+def truth_header(body: BodyModel, cameras: dict[str, CameraModel], others: int) -> dict:
+    """The ground truth's frame-independent part (the module docstring's layout), with empty ``frames``
+    and ``others`` empty lists in ``other_people``; a camera's ``D`` only where it has distortion."""
+
+    def camera(c: CameraModel) -> dict:
+        out = {
+            "R_world_to_cam": c.R_world_to_cam.tolist(),
+            "t_world_to_cam": c.t_world_to_cam.tolist(),
+            "K": c.K.tolist(),
+            "width": c.width,
+            "height": c.height,
+        }
+        if len(c.D):
+            out["D"] = np.asarray(c.D).tolist()
+        return out
+
+    return {
+        "body_model": body.name,
+        "frame_of_reference": "world",
+        "joint_names": ["root", *body.body_pose_joint_names],
+        "shape_names": list(getattr(body, "shape_names", ())),
+        "cameras": {n: camera(c) for n, c in cameras.items()},
+        "frames": [],
+        "other_people": [[] for _ in range(others)],
+    }
 
 
 def people_colors(body: BodyModel, motions: list[list[dict]], rng: np.random.Generator) -> list[np.ndarray]:

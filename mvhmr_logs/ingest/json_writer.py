@@ -11,15 +11,14 @@ from __future__ import annotations
 import base64
 import json
 from collections.abc import Mapping
-from pathlib import Path
 from typing import Any
 
 from google.protobuf.descriptor import FieldDescriptor
 from google.protobuf.message import Message
 from google.protobuf.timestamp_pb2 import Timestamp
-from mcap.writer import Writer
+from mcap.writer import CompressionType, Writer
 
-from mvhmr_logs.ingest.writer import _COMPRESSION, FoxgloveMcapWriter
+from mvhmr_logs.ingest.writer import FoxgloveMcapWriter
 
 
 def message_to_json(message: Message) -> dict[str, Any]:
@@ -46,16 +45,12 @@ def _value(fd: FieldDescriptor, value: Any) -> Any:
 class FoxgloveJsonMcapWriter(FoxgloveMcapWriter):
     """``FoxgloveMcapWriter`` with JSON message encoding (see the module docstring)."""
 
-    def __init__(self, path: str | Path, chunk_size: int = 1 << 20, compression: str = "zstd",
-                 world_frame: str = "world") -> None:
-        self.path = Path(path)
-        self.world_frame = world_frame
-        self._file = open(self.path, "wb")  # noqa: SIM115 - closed in close()
-        self._writer = Writer(self._file, chunk_size=chunk_size, compression=_COMPRESSION[compression])
-        self._writer.start(profile="", library="mvhmr-logs json writer")
+    def _open_writer(self, chunk_size: int, compression: CompressionType) -> Writer:
+        writer = Writer(self._file, chunk_size=chunk_size, compression=compression)
+        writer.start(profile="", library="mvhmr-logs json writer")
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
-        self._closed = False
+        return writer
 
     def write_message(self, topic: str, message: Any, t_ns: int, log_time_ns: int | None = None) -> None:
         name = message.DESCRIPTOR.full_name

@@ -66,8 +66,12 @@ class FoxgloveMcapWriter:
         self.path = Path(path)
         self.world_frame = world_frame
         self._file = open(self.path, "wb")  # noqa: SIM115 - closed in close()
-        self._writer = Writer(self._file, chunk_size=chunk_size, compression=_COMPRESSION[compression])
+        self._writer = self._open_writer(chunk_size, _COMPRESSION[compression])
         self._closed = False
+
+    def _open_writer(self, chunk_size: int, compression: CompressionType) -> Any:
+        """The MCAP writer on ``self._file``: protobuf messages here (json_writer.py: JSON)."""
+        return Writer(self._file, chunk_size=chunk_size, compression=compression)
 
     # -- lifecycle -------------------------------------------------------------------------
     def close(self) -> None:
