@@ -13,17 +13,7 @@ steps. ``--full-mesh`` also runs the vertex terms on the full mesh (the
 subset ablation) and reports the accuracy difference.
 The last line printed is one JSON object with the figures.
 
-Tried and not kept (2026-12-21, AMD EPYC, 2 cores, torch 2.13): the step through ``torch.compile``
-(inductor). With the views, their terms, the virtual view and its terms compiled one by one, on 32
-synthetic frame sets x 4 views, 50 steps: 1.25 ms per frame-step against 2.95 eager (2.4x), joints 0.005
-mm from eager (median, 0.9 at most), but 390 s of compiling cold and 26 s from the on-disk cache. With
-the step's two halves compiled (views + terms, virtual view + terms), in ``process`` on the shared
-recording (100 frame sets): 13:52 wall cold and 3:05 warm against 1:40 eager (the TTA stage 95 s warm
-against 51-60 s): Anny's forward breaks the graph where it looks up its cached skinning plan (``id`` and
-``_version`` of the vertex ids), and the variants (grad on and off, the landmark sample's and the
-chunks' keypoint regressors, the last chunk's size) hit dynamo's limit of 8 recompiles, past which it
-runs eager. Worth another look only with that lookup moved out of the traced code, and on a GPU, where
-the eager steps are bound by kernel launches.
+Tried and not kept (``torch.compile`` of the step): docs/notes/tta-compile.md.
 """
 
 from __future__ import annotations

@@ -9,11 +9,7 @@ curve, not the values). ``--ablation`` reproduces the structure of one of the
 paper's ablation tables (rows below), in ``--mode`` (default calibrated).
 The last line printed is one JSON object with the headline figures.
 
-Measured (6 scenes, seed 0, 2–8 views, CameraHMR column, explicit params; 9.3 min wall on 2 cores
-shared with other jobs, load ~4): calibrated MPJPE 53.4 → 31.8 → 27.2 → 24.5 → 22.7 mm,
-PA-MPJPE 29.4 → 14.7 mm; calibration-free MPJPE 61.0 → 33.2 mm, PA-MPJPE 29.4 → 16.2 mm
-(paper, calibrated: 44.2 → 27.6 mm and 29.9 → 21.6 mm). ``--steps 0,200`` reports only the ends
-(2.5x fewer TTA steps).
+``--steps 0,200`` reports only the ends (2.5x fewer TTA steps). Measured figures: docs/results.md.
 
 ``--ablation`` also prints each row's gap to the table's last row (the paper's full setting): the
 median over scenes of MPJPE / PA-MPJPE minus the last row's, with a 95 % bootstrap interval paired by

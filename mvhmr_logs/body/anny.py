@@ -31,10 +31,8 @@ phenotypes, each a value in about [-1, 1] (0 = none; positive blends the
 are the ones that change bone lengths: upper/lower arm and leg, shoulder and
 hip width, neck and back length. They give a person's limb proportions, which
 the six phenotypes tie together (``load_body_model("anny", proportions=True)``).
-``process`` does not fit them: tried (per frame in the TTA, and as a subject
-value learnt from a sample of the run), they took up the detector's keypoint
-offsets as limb lengths (``mvhmr-logs demo``: legs 3-5 cm long, MPJPE +4 to
-+7 mm, also for subjects rendered with random proportions).
+``process`` does not fit them: fitted from detector keypoints they take up
+the detector's keypoint offsets as limb lengths (docs/notes/anny-proportions.md).
 
 **Speed.** The forward evaluates only the vertices the requested layouts and
 ``vertex_ids`` need: the phenotype blend shapes and the skinning weights are

@@ -63,10 +63,9 @@ NUM_BODY_LANDMARKS = 33
 BLAZEPOSE33_NAMES = tuple(get_layout("blazepose33").names)
 # Each of the landmark model's 39 outputs' left/right twin (the alignment and unused points are their own).
 MIRROR_TWIN = np.concatenate([flip_permutation(BLAZEPOSE33_NAMES), np.arange(NUM_BODY_LANDMARKS, 39)])
-# The flip test averages a landmark's two answers when they are this close (crop pixels of 256; on the
-# shared recording their median gap is 1.9, 90 % within 5.6). Further apart, the two read the body
-# differently (2.7 % of that recording's crops, a side or a limb mixed up) and their mean would fall
-# between the readings.
+# The flip test averages a landmark's two answers when they are this close (crop pixels of 256; the gaps
+# measured on the shared recording: docs/results.md). Further apart, the two read the body differently
+# (a side or a limb mixed up) and their mean would fall between the readings.
 FLIP_AGREE_CROP_PX = 10.0
 # A camera's track survives a gap of this many frame indices (a dropped frame), not a seek.
 MAX_TRACK_GAP = 3

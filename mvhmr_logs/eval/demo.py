@@ -22,9 +22,7 @@ the first, ``PEOPLE_SPACING_M`` apart along world y, all in every image; the tru
 With ``crossing`` the second person instead walks across the first one's path, 2 m along
 world y, ``CROSSING_BEYOND_M`` further along x, so each hides the other in some views.
 
-Measured (``mvhmr-logs demo``, 12 frames, seed 0, blazepose-fit + TTA, calibrated, 2026-12-20,
-2 CPU cores): MPJPE 27.4 mm, PA-MPJPE 18.9 mm, the same every run (the renders are); 32 s to
-process, rendering and writing the recording a few seconds. (The first version: 54.2 / 21.7 mm.)
+The renders are the same every run, so the demo's figures are too (measured ones: docs/results.md).
 
 ``score_tracks`` compares a ``tracks.parquet`` with that ground truth (root-aligned
 MPJPE and PA-MPJPE over the evaluation joints of ``benchmark.eval_joint_indices``);

@@ -70,10 +70,9 @@ FACE_POINTS = frozenset(
     }
 )
 HIP_POINTS = frozenset({"left_hip", "right_hip"})
-# Which of a layout's points may be redefined (TTAConfig.landmark_points). Measured with `mvhmr-logs
-# demo` (rendered Anny, real BlazePose, ground truth), MPJPE / PA-MPJPE mm: none 25.7 / 18.3, face 25.4
-# / 17.9, all but the hips 26.3 / 18.4, all 30.9 / 20.2, face and hips 29.3 / 19.7. New hip points move
-# the pelvis against the legs, and with it every root-relative joint, so the default leaves them.
+# Which of a layout's points may be redefined (TTAConfig.landmark_points). New hip points move the pelvis
+# against the legs, and with it every root-relative joint, so the default leaves them (the demo's figures
+# per scope: docs/notes/blazepose-fit-tta.md).
 POINT_SCOPES = ("face", "all-but-hips", "all")
 
 
