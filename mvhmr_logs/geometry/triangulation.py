@@ -39,10 +39,9 @@ def triangulate_dlt(P: torch.Tensor, x: torch.Tensor, w: torch.Tensor | None = N
 
     Why not the homogeneous SVD solution with whole rows normalised: there the
     translation part of each row sets the view's influence, so moving the
-    world origin moves the points (on the shared recording, 3 m along x
-    changed a held-out camera's median error by up to 1 px). A residual in metres
-    at the point is also the detector's own noise model: its errors scale with
-    the person's size in the image, not with pixels. Points with fewer than two
+    world origin moves the points (docs/notes/heldout-camera.md, the baseline).
+    A residual in metres at the point is also the detector's own noise model:
+    its errors scale with the person's size in the image, not with pixels. Points with fewer than two
     weighted views come out finite but meaningless (see :func:`triangulate`).
     """
     out_dtype = x.dtype
