@@ -48,6 +48,7 @@ from collections.abc import Callable
 import torch
 
 from mvhmr_logs.body.keypoints import COCO17, COCO_FEET, KeypointRegressor, get_layout
+from mvhmr_logs.geometry.sampling import farthest_point_sampling
 from mvhmr_logs.safe_pickle import load_torch
 
 Term = tuple[list[int], list[float], dict[int, float]]
@@ -198,11 +199,5 @@ def consistency_ids(rest_vertices: torch.Tensor, skin_mask: torch.Tensor, n: int
     """``n`` skin vertex ids by farthest-point sampling, seeded at the skin vertex nearest the root."""
     ids_all = torch.nonzero(skin_mask).flatten()
     pts = rest_vertices[ids_all].double()
-    first = int(torch.argmin(torch.linalg.norm(pts, dim=-1)))
-    chosen = [first]
-    dist = torch.linalg.norm(pts - pts[first], dim=-1)
-    for _ in range(n - 1):
-        nxt = int(torch.argmax(dist))
-        chosen.append(nxt)
-        dist = torch.minimum(dist, torch.linalg.norm(pts - pts[nxt], dim=-1))
-    return torch.sort(ids_all[torch.tensor(chosen)]).values
+    chosen = farthest_point_sampling(pts, n, start=int(torch.argmin(torch.linalg.norm(pts, dim=-1))))
+    return torch.sort(ids_all[chosen]).values

@@ -41,6 +41,7 @@ from mvhmr_logs.body.base import BodyModel, BodyOutput
 from mvhmr_logs.body.keypoints import LAYOUTS, KeypointRegressor, get_layout
 from mvhmr_logs.errors import ModelFileError
 from mvhmr_logs.geometry.rotations import to_rotmat
+from mvhmr_logs.geometry.sampling import farthest_point_sampling
 from mvhmr_logs.safe_pickle import load_pickle, plain_globals
 
 SMPL_JOINT_NAMES = (
@@ -418,12 +419,7 @@ def _smpl_regressors(j19: np.ndarray | None) -> dict[str, KeypointRegressor]:
 
 
 def _fps(verts: torch.Tensor, seed_point: torch.Tensor, n: int) -> torch.Tensor:
+    """``n`` vertex ids (sorted) by farthest-point sampling, seeded at the vertex nearest ``seed_point``."""
     pts = verts.double()
     first = int(torch.argmin(torch.linalg.norm(pts - seed_point.double(), dim=-1)))
-    chosen = [first]
-    dist = torch.linalg.norm(pts - pts[first], dim=-1)
-    for _ in range(n - 1):
-        nxt = int(torch.argmax(dist))
-        chosen.append(nxt)
-        dist = torch.minimum(dist, torch.linalg.norm(pts - pts[nxt], dim=-1))
-    return torch.sort(torch.tensor(chosen)).values
+    return torch.sort(farthest_point_sampling(pts, n, start=first)).values

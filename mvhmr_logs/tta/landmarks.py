@@ -44,6 +44,7 @@ import torch
 from mvhmr_logs.body.base import BodyModel
 from mvhmr_logs.body.keypoints import KeypointRegressor, get_layout
 from mvhmr_logs.errors import writing_to
+from mvhmr_logs.geometry.sampling import farthest_point_sampling
 from mvhmr_logs.geometry.triangulation import triangulate_keypoints
 from mvhmr_logs.types import CameraModel, Detections
 
@@ -270,13 +271,7 @@ def _spread(rest_v: torch.Tensor, d: torch.Tensor) -> torch.Tensor:
     near = torch.nonzero(d <= RADIUS_M).flatten()
     if len(near) <= NEIGHBOURS:
         return torch.topk(d, NEIGHBOURS, largest=False).indices
-    pts = rest_v[near]
-    chosen = [int(torch.argmin(d[near]))]
-    gap = torch.linalg.norm(pts - pts[chosen[0]], dim=-1)
-    for _ in range(NEIGHBOURS - 1):
-        chosen.append(int(torch.argmax(gap)))
-        gap = torch.minimum(gap, torch.linalg.norm(pts - pts[chosen[-1]], dim=-1))
-    return near[torch.as_tensor(chosen)]
+    return near[farthest_point_sampling(rest_v[near], NEIGHBOURS, start=int(torch.argmin(d[near])))]
 
 
 def _predicts_better(A: torch.Tensor, b: torch.Tensor, w0: torch.Tensor, ridge: float) -> bool:

@@ -12,24 +12,12 @@ the full mesh instead (the ablation in tools/bench_tta.py --full-mesh).
 
 from __future__ import annotations
 
-import numpy as np
 import torch
 
 from mvhmr_logs.body.base import BodyModel
+from mvhmr_logs.geometry.sampling import farthest_point_sampling
 
 _CACHE: dict[tuple[int, str, int, int], torch.Tensor] = {}
-
-
-def farthest_point_sampling(points: np.ndarray, n: int, start: int = 0) -> np.ndarray:
-    """Indices of ``n`` points of ``points`` ``(P, 3)`` by greedy farthest-point sampling from ``start``."""
-    n = min(n, points.shape[0])
-    chosen = np.empty(n, dtype=np.int64)
-    chosen[0] = start
-    d = np.linalg.norm(points - points[start], axis=1)
-    for i in range(1, n):
-        chosen[i] = int(np.argmax(d))
-        d = np.minimum(d, np.linalg.norm(points - points[chosen[i]], axis=1))
-    return chosen
 
 
 def consistency_vertex_ids(body_model: BodyModel, n: int) -> torch.Tensor:
@@ -50,6 +38,6 @@ def consistency_vertex_ids(body_model: BodyModel, n: int) -> torch.Tensor:
         with torch.no_grad():
             z = body_model.zero_params(1, device=device)
             out = body_model(z["global_orient"], z["body_pose"], z["shape"], z["transl"], rotation="rotmat")
-        rest = out.vertices[0].detach().cpu().double().numpy()
-        _CACHE[key] = torch.as_tensor(np.sort(farthest_point_sampling(rest, n)), dtype=torch.int64)
+        rest = out.vertices[0].detach().cpu().double()
+        _CACHE[key] = torch.sort(farthest_point_sampling(rest, n)).values
     return _CACHE[key]
