@@ -46,8 +46,9 @@ import numpy as np
 import torch
 
 from mvhmr_logs.backbones.params import ExplicitParamsBackbone
+from mvhmr_logs.backbones.spec import BackboneSpec
 from mvhmr_logs.body.base import BodyModel
-from mvhmr_logs.errors import InputError
+from mvhmr_logs.errors import ConfigError, InputError
 from mvhmr_logs.geometry.procrustes import similarity_procrustes
 from mvhmr_logs.geometry.projection import project_points, undistort_pixels
 from mvhmr_logs.geometry.rotations import axis_angle_to_rotmat, geodesic_angle, rotmat_to_sixd, sixd_to_rotmat
@@ -570,6 +571,13 @@ def ray_rotation(obs: ViewObservations, min_confidence: float = 0.5) -> torch.Te
     R = axis_angle_to_rotmat(axis * (angle / sin.clamp_min(1e-12)))
     any_valid = valid.sum(1) > 0
     return torch.where(any_valid[:, None, None], R, torch.eye(3, dtype=R.dtype, device=R.device).expand_as(R))
+
+
+def build(spec: BackboneSpec) -> BlazePoseFitBackbone:
+    """The per-view fit of ``spec.body_model`` to BlazePose's landmarks (no files)."""
+    if spec.body_model is None:
+        raise ConfigError("blazepose-fit needs a body model")
+    return BlazePoseFitBackbone(spec.body_model, component=spec.component, device=str(spec.device))
 
 
 def _check_view(frame_index: int, camera: str, person: PersonDetection, cam: CameraModel | None) -> None:

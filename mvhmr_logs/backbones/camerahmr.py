@@ -22,6 +22,7 @@ from mvhmr_logs.backbones.fl_net import FLNet, hrnet_config_from_state_dict
 from mvhmr_logs.backbones.heads.cliff_head import CliffSMPLHead
 from mvhmr_logs.backbones.hmr_family import HMRFamilyBackbone, HMRNet
 from mvhmr_logs.backbones.mean_params import fill_mean_params
+from mvhmr_logs.backbones.spec import BackboneSpec, beside, checkpoint_body
 from mvhmr_logs.backbones.vit import ViT, ViTConfig
 from mvhmr_logs.body.base import BodyModel
 from mvhmr_logs.errors import ConfigError, ModelFileError
@@ -148,3 +149,15 @@ def load_camerahmr(
     return CameraHMRBackbone(
         net, load_flnet(fov_checkpoint), body_model, component, device, fp16, focal_source=focal_source
     )
+
+
+CHECKPOINT_HINT = "CameraHMR's data/pretrained-models/camerahmr_checkpoint_cleaned.ckpt"
+
+
+def build(spec: BackboneSpec) -> CameraHMRBackbone:
+    """CameraHMR from ``spec.checkpoint`` and its FoV estimator (``spec.fov_checkpoint``, else
+    ``cam_model_cleaned.ckpt`` beside the checkpoint) for the SMPL body of ``spec``."""
+    checkpoint, body = checkpoint_body(spec, "camerahmr", CHECKPOINT_HINT)
+    fov = beside(checkpoint, spec.fov_checkpoint, "cam_model_cleaned.ckpt")
+    return load_camerahmr(checkpoint, fov, body, spec.mean_params, spec.component, spec.device, spec.fp16,
+                          spec.focal_source)

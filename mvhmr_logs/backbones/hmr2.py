@@ -21,6 +21,7 @@ from mvhmr_logs.backbones.crops import HMR2_BBOX_SHAPE, CropBox, hmr2_crop_box
 from mvhmr_logs.backbones.heads.smpl_head import SMPLTransformerDecoderHead
 from mvhmr_logs.backbones.hmr_family import HMRFamilyBackbone, HMRNet
 from mvhmr_logs.backbones.mean_params import fill_mean_params
+from mvhmr_logs.backbones.spec import BackboneSpec, checkpoint_body
 from mvhmr_logs.backbones.vit import ViT, ViTConfig
 from mvhmr_logs.body.base import BodyModel
 from mvhmr_logs.types import CameraModel
@@ -108,3 +109,14 @@ def load_hmr2(
     """HMR2.0 from ``epoch=35-step=1000000.ckpt`` (Lightning) for ``body_model`` (SMPL)."""
     net, cfg = load_hmr2_net(checkpoint, mean_params)
     return HMR2Backbone(net, body_model, component, device, fp16, cfg)
+
+
+CHECKPOINT_HINT = (
+    "4D-Humans hmr2_data.tar.gz: logs/train/multiruns/hmr2/0/checkpoints/epoch=35-step=1000000.ckpt"
+)
+
+
+def build(spec: BackboneSpec) -> HMR2Backbone:
+    """HMR2.0 from ``spec.checkpoint`` for the SMPL body of ``spec``."""
+    checkpoint, body = checkpoint_body(spec, "hmr2", CHECKPOINT_HINT)
+    return load_hmr2(checkpoint, body, spec.mean_params, spec.component, spec.device, spec.fp16)

@@ -29,6 +29,7 @@ from mvhmr_logs.backbones.heads.token_head import TokenSMPLHead
 from mvhmr_logs.backbones.hmr2 import HMR2Backbone, head_input_kind
 from mvhmr_logs.backbones.hmr_family import HMRNet
 from mvhmr_logs.backbones.mean_params import fill_mean_params
+from mvhmr_logs.backbones.spec import BackboneSpec, beside, checkpoint_body
 from mvhmr_logs.backbones.vit import ViT, ViTConfig
 from mvhmr_logs.body.base import BodyModel
 from mvhmr_logs.errors import ModelFileError
@@ -144,3 +145,15 @@ def load_tokenhmr(
         )
     net, cfg = load_tokenhmr_net(checkpoint, tokenizer_checkpoint, mean_params)
     return TokenHMRBackbone(net, body_model, component, device, fp16, cfg)
+
+
+CHECKPOINT_HINT = "TokenHMR's data/checkpoints/tokenhmr_model_latest.ckpt"
+
+
+def build(spec: BackboneSpec) -> TokenHMRBackbone:
+    """TokenHMR from ``spec.checkpoint`` and its pose tokenizer (``spec.tokenizer_checkpoint``, else
+    ``tokenizer.pth`` beside the checkpoint) for the SMPL body of ``spec``."""
+    checkpoint, body = checkpoint_body(spec, "tokenhmr", CHECKPOINT_HINT)
+    tokenizer = beside(checkpoint, spec.tokenizer_checkpoint, "tokenizer.pth")
+    return load_tokenhmr(checkpoint, tokenizer, body, spec.mean_params, spec.component, spec.device,
+                         spec.fp16)

@@ -1,19 +1,31 @@
 """Body models behind one interface (``base.BodyModel``): the embedded Anny, SMPL from a user's file.
 
-``load_body_model("anny")`` or ``load_body_model("smpl", smpl_model_path=PATH)``;
-keypoint layouts and mapping live in ``mvhmr_logs.body.keypoints``.
+``load_body_model("anny")`` or ``load_body_model("smpl", smpl_model_path=PATH)``. ``BODY_MODELS``
+maps each name to the module whose ``build(spec: BodySpec)`` makes it, imported only when that
+model is built; keypoint layouts and mapping live in ``mvhmr_logs.body.keypoints``.
 """
 
 from __future__ import annotations
 
+from importlib import import_module
 from pathlib import Path
 
 import torch
 
-from mvhmr_logs.body.base import BodyModel, BodyOutput
+from mvhmr_logs.body.base import BodyModel, BodyOutput, BodySpec
 from mvhmr_logs.errors import ConfigError
 
-BODY_MODELS = ("anny", "smpl")
+BODY_MODELS: dict[str, str] = {
+    "anny": "mvhmr_logs.body.anny",
+    "smpl": "mvhmr_logs.body.smpl",
+}
+
+
+def build_body_model(name: str, spec: BodySpec) -> BodyModel:
+    """The body model called ``name`` (a key of ``BODY_MODELS``) built from ``spec``."""
+    if name not in BODY_MODELS:
+        raise ConfigError(f"unknown body model {name!r}; choose one of {', '.join(BODY_MODELS)}")
+    return import_module(BODY_MODELS[name]).build(spec)
 
 
 def load_body_model(
@@ -30,15 +42,7 @@ def load_body_model(
     model file, or a folder holding ``SMPL_NEUTRAL.pkl``/``.npz``); raises
     ``ModelFileError`` naming what to get when it is missing or malformed.
     """
-    if name == "anny":
-        from mvhmr_logs.body.anny import ANNY_PROPORTIONS, AnnyBody
-
-        return AnnyBody(local_changes=ANNY_PROPORTIONS if proportions else ()).to(device)
-    if name == "smpl":
-        from mvhmr_logs.body.smpl import SMPLBody
-
-        return SMPLBody(smpl_model_path).to(device)
-    raise ConfigError(f"unknown body model {name!r}; choose one of {', '.join(BODY_MODELS)}")
+    return build_body_model(name, BodySpec(smpl_model_path, device, proportions))
 
 
-__all__ = ["BODY_MODELS", "BodyModel", "BodyOutput", "load_body_model"]
+__all__ = ["BODY_MODELS", "BodyModel", "BodyOutput", "BodySpec", "build_body_model", "load_body_model"]

@@ -62,7 +62,7 @@ from collections.abc import Sequence
 import torch
 
 from mvhmr_logs.body.anny_layouts import build_anny_regressors, consistency_ids
-from mvhmr_logs.body.base import BodyModel, BodyOutput
+from mvhmr_logs.body.base import BodyModel, BodyOutput, BodySpec
 from mvhmr_logs.body.keypoints import KeypointRegressor
 from mvhmr_logs.geometry.rotations import to_rotmat
 
@@ -440,6 +440,11 @@ class AnnyBody(BodyModel):
             "joints": (heads - root) @ C.T,
             "all_heads": (all_heads - root) @ C.T,
         }
+
+
+def build(spec: BodySpec) -> AnnyBody:
+    """The embedded Anny on ``spec.device``; with ``spec.proportions``, ``ANNY_PROPORTIONS`` in its shape."""
+    return AnnyBody(local_changes=ANNY_PROPORTIONS if spec.proportions else ()).to(spec.device)
 
 
 def _apply(R: torch.Tensor, v: torch.Tensor) -> torch.Tensor:

@@ -11,6 +11,7 @@ from __future__ import annotations
 from abc import ABC, abstractmethod
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import torch
 
@@ -33,6 +34,20 @@ class BodyOutput:
     joints: torch.Tensor
     vertices: torch.Tensor | None
     keypoints: dict[str, torch.Tensor] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class BodySpec:
+    """What a body model is built from (each body module exposes ``build(spec)``).
+
+    ``smpl_model_path``: SMPL's model file (``.pkl``/``.npz``, or a folder holding
+    ``SMPL_NEUTRAL.pkl``/``.npz``); ``proportions``: Anny's shape also holds the limb and back
+    proportions; ``device``: where the model's tensors live.
+    """
+
+    smpl_model_path: str | Path | None = None
+    device: str | torch.device = "cpu"
+    proportions: bool = False
 
 
 class BodyModel(torch.nn.Module, ABC):

@@ -37,7 +37,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from mvhmr_logs.body.base import BodyModel, BodyOutput
+from mvhmr_logs.body.base import BodyModel, BodyOutput, BodySpec
 from mvhmr_logs.body.keypoints import LAYOUTS, KeypointRegressor, get_layout
 from mvhmr_logs.errors import ModelFileError
 from mvhmr_logs.geometry.rotations import to_rotmat
@@ -416,6 +416,11 @@ def _smpl_regressors(j19: np.ndarray | None) -> dict[str, KeypointRegressor]:
     terms["blazepose33"] = [blaze[n] for n in get_layout("blazepose33").names]
     assert set(terms) <= set(LAYOUTS)
     return {name: KeypointRegressor.from_terms(name, t, J) for name, t in terms.items()}
+
+
+def build(spec: BodySpec) -> SMPLBody:
+    """SMPL from ``spec.smpl_model_path`` on ``spec.device`` (``ModelFileError`` naming what to get)."""
+    return SMPLBody(spec.smpl_model_path).to(spec.device)
 
 
 def _fps(verts: torch.Tensor, seed_point: torch.Tensor, n: int) -> torch.Tensor:

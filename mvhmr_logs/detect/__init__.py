@@ -1,22 +1,36 @@
-"""2D keypoint detectors behind one interface (``Detector``), chosen by ``make_detector``.
+"""2D keypoint detectors behind one interface (``Detector``), chosen by name from ``DETECTORS``.
 
 - ``blazepose``: the embedded BlazePose GHUM full on LiteRT (layout ``blazepose33``);
 - ``synthpose``: SynthPose/VitPose from a local transformers checkpoint (layout ``synthpose52``);
 - ``log``: keypoints already stored in the recording (layout from the log).
 
+Each name maps to a module exposing ``build(spec: DetectorSpec) -> Detector``, imported only when
+that detector is built; a new detector is one new module and one line here.
 Subject selection across views and time, and left/right swap fixing, are in
 ``mvhmr_logs.detect.selection``.
 """
 
 from __future__ import annotations
 
+from importlib import import_module
 from pathlib import Path
 from typing import Any
 
-from mvhmr_logs.detect.base import Detector
+from mvhmr_logs.detect.base import Detector, DetectorSpec
 from mvhmr_logs.errors import ConfigError
 
-DETECTORS = ("blazepose", "synthpose", "log")
+DETECTORS: dict[str, str] = {
+    "blazepose": "mvhmr_logs.detect.blazepose",
+    "synthpose": "mvhmr_logs.detect.synthpose",
+    "log": "mvhmr_logs.detect.log",
+}
+
+
+def build_detector(name: str, spec: DetectorSpec) -> Detector:
+    """The detector called ``name`` (a key of ``DETECTORS``) built from ``spec``."""
+    if name not in DETECTORS:
+        raise ConfigError(f"unknown detector {name!r}; choose one of {', '.join(DETECTORS)}")
+    return import_module(DETECTORS[name]).build(spec)
 
 
 def make_detector(
@@ -28,35 +42,10 @@ def make_detector(
     flip_test: bool = False,
     **options: Any,
 ) -> Detector:
-    """The detector called ``name``.
-
-    ``models_dir`` holds pre-provisioned BlazePose files (else the user
-    cache, fetched on first use); ``weights`` is SynthPose's checkpoint folder;
-    ``recording`` is the MCAP path (or an opened recording) the ``log``
-    detector reads keypoints from; ``flip_test`` is BlazePose's (``BlazePoseDetector``). Extra
-    ``options`` go to the detector class.
-    """
-    if max_people < 1:
-        raise ConfigError(f"--max-people must be at least 1, got {max_people}")
-    if flip_test and name != "blazepose":
-        raise ConfigError(f"--flip-test is for BlazePose's landmarks, not --detector {name}")
-    if name == "blazepose":
-        from mvhmr_logs.detect.blazepose import BlazePoseDetector
-
-        return BlazePoseDetector(models_dir, max_people=max_people, flip_test=flip_test, **options)
-    if name == "synthpose":
-        if weights is None:
-            raise ConfigError("--detector synthpose needs --detector-weights DIR (a local VitPose folder)")
-        from mvhmr_logs.detect.synthpose import SynthPoseDetector
-
-        return SynthPoseDetector(weights, max_people=max_people, models_dir=models_dir, **options)
-    if name == "log":
-        if recording is None:
-            raise ConfigError("--detector log needs the recording to read keypoints from")
-        from mvhmr_logs.detect.log import LogDetector
-
-        return LogDetector(recording, max_people=max_people, **options)
-    raise ConfigError(f"unknown detector {name!r}; choose one of {', '.join(DETECTORS)}")
+    """The detector called ``name``, its ``DetectorSpec`` from these arguments (see there); extra
+    ``options`` go to the detector class."""
+    spec = DetectorSpec(max_people, models_dir, weights, recording, flip_test, options)
+    return build_detector(name, spec)
 
 
-__all__ = ["DETECTORS", "Detector", "make_detector"]
+__all__ = ["DETECTORS", "Detector", "DetectorSpec", "build_detector", "make_detector"]

@@ -1,7 +1,9 @@
 """The one detector interface: a FrameSet's images → per-camera person keypoints.
 
 Template method: ``detect`` checks the frame set once and calls the one
-abstract ``_detect_view`` per camera; implementations stay short. Confidence
+abstract ``_detect_view`` per camera; implementations stay short. Each detector
+module exposes ``build(spec: DetectorSpec)``; ``mvhmr_logs.detect`` looks the
+module up by name. Confidence
 thresholds are applied downstream (TTA), never here; but a keypoint outside its
 image (a body cut by the image border: detectors still place the limbs they
 cannot see, often confidently) is not an observation, and its confidence is set
@@ -13,12 +15,41 @@ from __future__ import annotations
 import dataclasses
 from abc import ABC, abstractmethod
 from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from mvhmr_logs.errors import InputError
+from mvhmr_logs.errors import ConfigError, InputError
 from mvhmr_logs.types import CameraModel, Detections, FrameSet, PersonDetection
+
+
+@dataclass(frozen=True)
+class DetectorSpec:
+    """What a detector is built from; each detector reads the fields it needs.
+
+    ``models_dir`` holds pre-provisioned BlazePose files (else the user cache, fetched on first
+    use); ``weights`` is a checkpoint folder (SynthPose's); ``recording`` the MCAP path (or an
+    opened recording) keypoints are read from (``log``); ``flip_test`` is BlazePose's mirrored
+    second look; ``options`` go to the detector class as keyword arguments.
+    """
+
+    max_people: int = 1
+    models_dir: str | Path | None = None
+    weights: str | Path | None = None
+    recording: Any = None
+    flip_test: bool = False
+    options: Mapping[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.max_people < 1:
+            raise ConfigError(f"--max-people must be at least 1, got {self.max_people}")
+
+    def refuse_flip_test(self, detector: str) -> None:
+        """One-line ``ConfigError`` when the flip test is asked of ``detector`` (BlazePose's alone)."""
+        if self.flip_test:
+            raise ConfigError(f"--flip-test is for BlazePose's landmarks, not --detector {detector}")
 
 
 class Detector(ABC):
@@ -43,11 +74,19 @@ class Detector(ABC):
                     f"got {image.dtype} {image.shape}"
                 )
             camera = frameset.cameras.get(camera_name)
-            persons = self._detect_view(camera_name, image, camera, frameset)
+            persons = self.persons_in_view(camera_name, image, camera, frameset)
             height, width = image.shape[:2]
             kept = persons[: self.max_people]
             per_camera[camera_name] = tuple(inside_image(p, width, height) for p in kept)
         return Detections(frame_index=frameset.frame_index, per_camera=per_camera)
+
+    def persons_in_view(
+        self, camera_name: str, image_rgb: np.ndarray, camera: CameraModel | None, frameset: FrameSet
+    ) -> list[PersonDetection]:
+        """Persons in one HxWx3 uint8 RGB image of ``frameset`` (pixels of that image), as the detector
+        finds them: tracking state advances, no ``max_people`` cut, keypoints outside the image kept.
+        What a top-down detector reads its person boxes from."""
+        return self._detect_view(camera_name, image_rgb, camera, frameset)
 
     @abstractmethod
     def _detect_view(

@@ -34,7 +34,7 @@ from ai_edge_litert.interpreter import Interpreter
 
 from mvhmr_logs.body.keypoints import get_layout
 from mvhmr_logs.detect.anchors import ssd_anchor_centers
-from mvhmr_logs.detect.base import Detector
+from mvhmr_logs.detect.base import Detector, DetectorSpec
 from mvhmr_logs.detect.decoding import (
     RawLandmarks,
     decode_detections,
@@ -304,6 +304,12 @@ class BlazePoseDetector(Detector):
         )
         next_rect = rect_from_alignment_points(xy[NUM_BODY_LANDMARKS], xy[NUM_BODY_LANDMARKS + 1])
         return person, _Track(next_rect, track_id)
+
+
+def build(spec: DetectorSpec) -> BlazePoseDetector:
+    """The embedded BlazePose, its files from ``spec.models_dir`` (else the user cache)."""
+    return BlazePoseDetector(spec.models_dir, max_people=spec.max_people, flip_test=spec.flip_test,
+                             **spec.options)
 
 
 def _split_detector_outputs(out: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:

@@ -20,8 +20,8 @@ from typing import Any
 import numpy as np
 
 from mvhmr_logs.body.keypoints import get_layout
-from mvhmr_logs.detect.base import Detector
-from mvhmr_logs.errors import InputError
+from mvhmr_logs.detect.base import Detector, DetectorSpec
+from mvhmr_logs.errors import ConfigError, InputError
 from mvhmr_logs.ingest import IngestOptions, Recording, open_recording
 from mvhmr_logs.ingest import messages as ingest_messages
 from mvhmr_logs.types import CameraModel, Detections, FrameSet, PersonDetection
@@ -107,3 +107,11 @@ class LogDetector(Detector):
 
 def _field(msg: Any, name: str) -> Any:
     return msg.get(name) if isinstance(msg, Mapping) else getattr(msg, name, None)
+
+
+def build(spec: DetectorSpec) -> LogDetector:
+    """The keypoints stored in ``spec.recording``."""
+    spec.refuse_flip_test("log")
+    if spec.recording is None:
+        raise ConfigError("--detector log needs the recording to read keypoints from")
+    return LogDetector(spec.recording, max_people=spec.max_people, **spec.options)

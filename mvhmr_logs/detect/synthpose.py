@@ -23,7 +23,7 @@ import numpy as np
 import torch
 
 from mvhmr_logs.body.keypoints import get_layout
-from mvhmr_logs.detect.base import Detector
+from mvhmr_logs.detect.base import Detector, DetectorSpec
 from mvhmr_logs.errors import ConfigError, ModelFileError
 from mvhmr_logs.types import CameraModel, FrameSet, PersonDetection
 
@@ -93,7 +93,8 @@ class SynthPoseDetector(Detector):
     def _detect_view(
         self, camera_name: str, image_rgb: np.ndarray, camera: CameraModel | None, frameset: FrameSet
     ) -> list[PersonDetection]:
-        persons = self.box_detector._detect_view(camera_name, image_rgb, camera, frameset)[: self.max_people]
+        persons = self.box_detector.persons_in_view(camera_name, image_rgb, camera, frameset)
+        persons = persons[: self.max_people]
         if not persons:
             return []
         boxes = np.stack([_padded_xywh(p.bbox_xyxy, self.box_padding, image_rgb.shape) for p in persons])
@@ -113,6 +114,16 @@ class SynthPoseDetector(Detector):
             score = np.clip(result["scores"].numpy().astype(np.float64).reshape(-1), 0.0, 1.0)
             out.append(np.concatenate([xy, score[:, None]], axis=1))
         return out
+
+
+def build(spec: DetectorSpec) -> SynthPoseDetector:
+    """SynthPose from ``spec.weights`` (a local VitPose folder); boxes from BlazePose (``spec.models_dir``)
+    unless ``spec.options`` names a ``box_detector``."""
+    spec.refuse_flip_test("synthpose")
+    if spec.weights is None:
+        raise ConfigError("--detector synthpose needs --detector-weights DIR (a local VitPose folder)")
+    return SynthPoseDetector(spec.weights, max_people=spec.max_people, models_dir=spec.models_dir,
+                             **spec.options)
 
 
 def _padded_xywh(box_xyxy: np.ndarray, pad: float, shape: tuple[int, ...]) -> np.ndarray:
