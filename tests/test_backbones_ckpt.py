@@ -48,7 +48,7 @@ def files(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
 
 @pytest.fixture(scope="module")
 def smpl_body(tmp_path_factory: pytest.TempPathFactory):
-    from tests.fake_smpl import write_fake_smpl
+    from mvhmr_logs.eval.fake_smpl import write_fake_smpl
 
     path = write_fake_smpl(tmp_path_factory.mktemp("smpl") / "SMPL_NEUTRAL.pkl")
     from mvhmr_logs.body import load_body_model

@@ -11,11 +11,11 @@ import pytest
 import roma
 import smplx
 import torch
-from fake_smpl import fake_smpl_data, write_fake_smpl
 
 from mvhmr_logs.body import load_body_model
 from mvhmr_logs.body.smpl import SMPL_TO_OPENPOSE, SMPLBody, load_smpl_arrays
 from mvhmr_logs.errors import ConfigError, ModelFileError
+from mvhmr_logs.eval.fake_smpl import fake_smpl_data, write_fake_smpl
 
 
 @pytest.fixture(scope="module")

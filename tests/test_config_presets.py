@@ -7,11 +7,11 @@ from pathlib import Path
 
 import pytest
 from ckpt_files import write_checkpoints
-from fake_smpl import write_fake_smpl
 from pipeline_scene import write_scene
 
 from mvhmr_logs.config import COMPONENTS, paper_tta, resolve_tta, tta_defaults
 from mvhmr_logs.errors import ConfigError
+from mvhmr_logs.eval.fake_smpl import write_fake_smpl
 from mvhmr_logs.export.options import ProcessOptions, load_options
 
 # The supplementary's "Hyper-parameters for each model" (tab:Hyper-parameters), per column:

@@ -269,9 +269,9 @@ def test_glb_skinned_mesh_poses_like_the_body_model(run_dir: Path, anny_body, tm
 
 def test_amass_npz_with_smplx_gives_our_joints(tmp_path: Path) -> None:
     import smplx
-    from fake_smpl import write_fake_smpl
 
     from mvhmr_logs.body import load_body_model
+    from mvhmr_logs.eval.fake_smpl import write_fake_smpl
 
     model = write_fake_smpl(tmp_path / "smpl" / "SMPL_NEUTRAL.pkl")
     body = load_body_model("smpl", smpl_model_path=model)

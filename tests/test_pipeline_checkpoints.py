@@ -17,10 +17,10 @@ import pyarrow.parquet as pq
 import pytest
 import rerun as rr
 from ckpt_files import write_checkpoints
-from fake_smpl import write_fake_smpl
 from pipeline_scene import FRAMES, NO_PERSON, ONE_VIEW, write_scene
 
 from mvhmr_logs.body.keypoints import get_layout
+from mvhmr_logs.eval.fake_smpl import write_fake_smpl
 from mvhmr_logs.export.options import ProcessOptions
 from mvhmr_logs.export.rrd import CURVE_ROOT, layout_edges
 from mvhmr_logs.pipeline import process

@@ -17,9 +17,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from fake_smpl import fake_smpl_data, write_fake_smpl
 
 from mvhmr_logs.errors import ModelFileError
+from mvhmr_logs.eval.fake_smpl import fake_smpl_data, write_fake_smpl
 from mvhmr_logs.safe_pickle import AllowListUnpickler, RefusedGlobal, load_pickle, plain_globals
 
 

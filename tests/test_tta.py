@@ -1,4 +1,4 @@
-"""TTA on small synthetic scenes with ground truth (tests/tta_synth.py): accuracy, exactness, masks, modes."""
+"""TTA on small synthetic scenes with ground truth (eval/tta_scenes.py): accuracy, exactness, masks, modes."""
 
 from __future__ import annotations
 
@@ -7,12 +7,12 @@ import dataclasses
 import numpy as np
 import pytest
 import torch
-from tta_synth import gt_joints_in_output_frame, make_scene, mpjpe_mm, pa_mpjpe_mm
 
 from mvhmr_logs.backbones.params import ExplicitParamsBackbone
 from mvhmr_logs.body.keypoints import get_layout
 from mvhmr_logs.config import tta_defaults
 from mvhmr_logs.errors import ConfigError, InputError
+from mvhmr_logs.eval.tta_scenes import gt_joints_in_output_frame, make_scene, mpjpe_mm, pa_mpjpe_mm
 from mvhmr_logs.tta import TERM_NAMES, build_batch, run_tta
 from mvhmr_logs.types import CameraModel, Detections
 

@@ -5,11 +5,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from tta_synth import make_scene
 
 from mvhmr_logs.backbones.params import ExplicitParamsBackbone
 from mvhmr_logs.body.keypoints import COMPOSITE_LAYOUTS, LAYOUTS
 from mvhmr_logs.config import LossWeights, tta_defaults
+from mvhmr_logs.eval.tta_scenes import make_scene
 from mvhmr_logs.tta import build_batch, run_tta
 
 

@@ -7,7 +7,7 @@ ratios within one run). One "evaluation" is one body; the loss sums the outputs 
 (global orient, body pose, shape, translation) gets a gradient.
 
 * ``smpl_full``:   SMPLBody (smplx buffers, our restricted LBS) on an SMPL-sized model with made-up
-                   numbers (6890 vertices, 24 joints; tests/fake_smpl.py), all vertices.
+                   numbers (6890 vertices, 24 joints; mvhmr_logs/eval/fake_smpl.py), all vertices.
 * ``smplx_layer``: ``smplx.SMPLLayer`` itself on the same file (the baseline).
 * ``smpl_subset``: SMPLBody with the openpose25+19 and anatomical35 layouts and the 256
                    consistency vertices only.
@@ -35,11 +35,9 @@ import torch
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
-sys.path.insert(0, str(REPO / "tests"))
-
-from fake_smpl import write_fake_smpl  # noqa: E402
 
 from mvhmr_logs.body import load_body_model  # noqa: E402
+from mvhmr_logs.eval.fake_smpl import write_fake_smpl  # noqa: E402
 
 
 def _inputs(J: int, S: int, B: int, seed: int = 0) -> dict[str, torch.Tensor]:

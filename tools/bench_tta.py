@@ -2,7 +2,7 @@
 
     python tools/bench_tta.py [--frames 64] [--views 4] [--steps 200] [--loop-frames 4] [--profile]
 
-Scenes are the seeded synthetic ones of tests/tta_synth.py (Anny, ring
+Scenes are the seeded synthetic ones of mvhmr_logs/eval/tta_scenes.py (Anny, ring
 cameras, noisy per-view estimates and 2D); the backbone is the explicit-params
 one. The per-frame loop is timed on ``--loop-frames`` frames (the loop at
 F = 64 takes minutes on 2 cores) and reported per frame, which is what the
@@ -30,22 +30,16 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 import time
-from pathlib import Path
 
 import numpy as np
 import torch
 
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO / "tests"))  # the synthetic scene maker lives with the tests
-
-from tta_synth import gt_joints_in_output_frame, make_scene, mpjpe_mm, pa_mpjpe_mm  # noqa: E402
-
-from mvhmr_logs.backbones.params import ExplicitParamsBackbone  # noqa: E402
-from mvhmr_logs.body import load_body_model  # noqa: E402
-from mvhmr_logs.config import tta_defaults  # noqa: E402
-from mvhmr_logs.tta import build_batch, run_tta  # noqa: E402
+from mvhmr_logs.backbones.params import ExplicitParamsBackbone
+from mvhmr_logs.body import load_body_model
+from mvhmr_logs.config import tta_defaults
+from mvhmr_logs.eval.tta_scenes import gt_joints_in_output_frame, make_scene, mpjpe_mm, pa_mpjpe_mm
+from mvhmr_logs.tta import build_batch, run_tta
 
 PAPER_S_PER_IMAGE = 2.5  # supplementary, CameraHMR, 200 steps, star graph, one RTX A5000
 

@@ -1,4 +1,4 @@
-"""Small synthetic multi-view scenes with ground truth, for the TTA tests and benchmark.
+"""Small synthetic multi-view scenes with ground truth, for the TTA tests and benchmark (tools/bench_tta.py).
 
 A body posed with known parameters in a world frame (z up), cameras on a ring
 looking at it, per-view estimates = ground truth in each camera's frame plus

@@ -1,7 +1,7 @@
 """A synthetic SMPL-format model file (right keys, shapes and dtypes; seeded random numbers).
 
-Lets tests exercise the SMPL loader, ``smplx`` and the SMPL-based backbones
-without the licensed model. The geometry is a crude skeleton-shaped point
+Lets the tests and tools/bench_body.py exercise the SMPL loader, ``smplx`` and the
+SMPL-based backbones without the licensed model. The geometry is a crude skeleton-shaped point
 cloud (each vertex jittered around its joint's bone, skinned mostly to that
 joint) so that posed outputs stay finite and of human scale; it is not a body.
 
