@@ -6,15 +6,8 @@ import numpy as np
 import pytest
 import torch
 
-from mvhmr_logs.backbones.blazepose_fit import (
-    LAYOUT,
-    LIMB_SEGMENTS,
-    BlazePoseFitBackbone,
-    FitSettings,
-    initial_limb_pose,
-    observations,
-    ray_rotation,
-)
+from mvhmr_logs.backbones.blazepose_fit import LAYOUT, BlazePoseFitBackbone, FitSettings
+from mvhmr_logs.backbones.blazepose_start import LIMB_SEGMENTS, initial_limb_pose, observations, ray_rotation
 from mvhmr_logs.backbones.params import ExplicitParamsBackbone
 from mvhmr_logs.body.base import BodyModel
 from mvhmr_logs.errors import ConfigError, InputError
