@@ -106,22 +106,9 @@ class AnnyBody(BodyModel):
         ``local_changes``); ``local_changes``: anny local-change labels to append to ``shape``, in this
         order (they must be among ``source``'s)."""
         super().__init__()
-        from anny.models.phenotype import make_phenotype_anchors
-
         src = source if source is not None else _load_anny_source(local_changes)
-        f32 = torch.float32
         labels = list(src.bone_labels)
-        parents = list(src.bone_parents)
-        missing = [b for b in ANNY_POSED_BONES if b not in labels]
-        if missing:
-            raise RuntimeError(f"anny rig lacks bones {missing}; anny {getattr(src, 'config', '')}")
-        if list(src.phenotype_labels) != list(ANNY_SHAPE_NAMES):
-            raise RuntimeError(f"anny phenotypes {src.phenotype_labels} != {ANNY_SHAPE_NAMES}")
-
-        src_local = list(getattr(src, "local_change_labels", []))
-        unknown = [lab for lab in local_changes if lab not in src_local]
-        if unknown:
-            raise ValueError(f"anny source lacks local changes {unknown}; it has {len(src_local)}")
+        src_local = _checked_local_changes(src, labels, local_changes)
         self.local_changes = tuple(local_changes)
         self.body_pose_joint_names = ANNY_POSED_BONES
         self.shape_names = ANNY_SHAPE_NAMES + self.local_changes
@@ -130,63 +117,14 @@ class AnnyBody(BodyModel):
         self.num_vertices = int(src.template_vertices.shape[0])
         self.phenotype_labels = list(src.phenotype_labels)
 
-        # Bone groups: the root, then the posed bones (body_pose order); every bone skins with its group.
-        group_bones = [0] + [labels.index(b) for b in ANNY_POSED_BONES]
-        group_of = {}
-        for b in range(len(labels)):
-            a = b
-            while a not in group_bones:
-                a = parents[a]
-            group_of[b] = group_bones.index(a)
-        group_parent = []
-        for g, b in enumerate(group_bones):
-            if g == 0:
-                group_parent.append(-1)
-                continue
-            group_parent.append(group_of[parents[b]])
-        self.group_parent = group_parent
-        self._levels = _levels(group_parent)
+        group_bones, group_of, self.group_parent = _bone_groups(labels, list(src.bone_parents))
+        self._levels = _levels(self.group_parent)
         order = [0] + [g for lv in self._levels for g in lv]
         self._level_order = order[1:]
         self._plans: dict = {}
         self._on_device: dict = {}
-
-        C = torch.tensor(ANNY_TO_CANONICAL, dtype=torch.float64)
-        self.register_buffer("C", C.to(f32), persistent=False)
-        V = self.num_vertices
-        vbi = src.vertex_bone_indices.long()
-        vbw = src.vertex_bone_weights.to(torch.float64)
-        gmap = torch.tensor([group_of[b] for b in range(len(labels))], dtype=torch.long)
-        dense = torch.zeros(V, len(group_bones), dtype=torch.float64).scatter_add_(1, gmap[vbi], vbw)
-        self.register_buffer("skin_weights", dense.to(f32), persistent=False)  # [V, G]
-        self.register_buffer("template", src.template_vertices.to(f32), persistent=False)  # [V, 3] anny frame
-        # blend-shape rows: the phenotype ones, then (incr, decr) per local change of ours, in our order
-        n_pheno = src.blendshapes.shape[0] - 2 * len(src_local)
-        rows = list(range(n_pheno)) + [n_pheno + 2 * src_local.index(lab) + k
-                                       for lab in self.local_changes for k in (0, 1)]
-        rows_t = torch.tensor(rows, dtype=torch.long)
-        self._num_pheno_coeffs = n_pheno
-        self.register_buffer("blendshapes", src.blendshapes[rows_t].to(f32), persistent=False)  # [Cb, V, 3]
-        gb = torch.tensor(group_bones, dtype=torch.long)
-        self.register_buffer("heads_template", src.template_bone_heads[gb].to(f32), persistent=False)
-        heads_blend = src.bone_heads_blendshapes[rows_t][:, gb]
-        self.register_buffer("heads_blend", heads_blend.to(f32), persistent=False)
-        self.register_buffer("pheno_mask", src.stacked_phenotype_blend_shapes_mask.to(f32), persistent=False)
-        if any(lab in ("african", "asian", "caucasian") for lab in src.phenotype_labels):
-            raise RuntimeError("AnnyBody expects anny's default phenotypes (race held at its default)")
-        mask = src.stacked_phenotype_blend_shapes_mask > 0.5
-        width = int(mask.sum(1).max())
-        factor_index = torch.full((mask.shape[0], width), mask.shape[1], dtype=torch.long)
-        for k, row in enumerate(mask):
-            cols = torch.nonzero(row).flatten()
-            factor_index[k, : cols.numel()] = cols
-        self.register_buffer("pheno_factor_index", factor_index, persistent=False)
-        proj = src.phenotype_blendshape_projection
-        self.register_buffer("pheno_proj", None if proj is None else proj.to(f32), persistent=False)
-        for k, v in make_phenotype_anchors(f32).items():
-            self.register_buffer(f"anchor_{k}", v, persistent=False)
-        self.register_buffer("reference_phenotype", torch.tensor(ANNY_REFERENCE_PHENOTYPE, dtype=f32),
-                             persistent=False)
+        self._register_mesh(src, labels, group_bones, group_of, src_local)
+        self._register_phenotypes(src)
         faces = src.get_triangular_faces() if src.faces.shape[-1] != 3 else src.faces
         self.register_buffer("_faces", faces.long(), persistent=False)
         base_idx = src.base_mesh_vertex_indices.long()
@@ -205,6 +143,52 @@ class AnnyBody(BodyModel):
             base_mesh_vertex_indices=base_idx,
         )
         self._consistency_ids = consistency_ids(rest["vertices"], self.skin_mask)
+
+    def _register_mesh(self, src, labels: list[str], group_bones: list[int], group_of: dict[int, int],
+                       src_local: list[str]) -> None:
+        """The canonical-frame rotation, skinning weights per bone group, template and blend shapes
+        (the phenotype rows, then (incr, decr) per local change of ours, in our order)."""
+        f32 = torch.float32
+        C = torch.tensor(ANNY_TO_CANONICAL, dtype=torch.float64)
+        self.register_buffer("C", C.to(f32), persistent=False)
+        V = self.num_vertices
+        vbi = src.vertex_bone_indices.long()
+        vbw = src.vertex_bone_weights.to(torch.float64)
+        gmap = torch.tensor([group_of[b] for b in range(len(labels))], dtype=torch.long)
+        dense = torch.zeros(V, len(group_bones), dtype=torch.float64).scatter_add_(1, gmap[vbi], vbw)
+        self.register_buffer("skin_weights", dense.to(f32), persistent=False)  # [V, G]
+        self.register_buffer("template", src.template_vertices.to(f32), persistent=False)  # [V, 3] anny frame
+        n_pheno = src.blendshapes.shape[0] - 2 * len(src_local)
+        rows = list(range(n_pheno)) + [n_pheno + 2 * src_local.index(lab) + k
+                                       for lab in self.local_changes for k in (0, 1)]
+        rows_t = torch.tensor(rows, dtype=torch.long)
+        self._num_pheno_coeffs = n_pheno
+        self.register_buffer("blendshapes", src.blendshapes[rows_t].to(f32), persistent=False)  # [Cb, V, 3]
+        gb = torch.tensor(group_bones, dtype=torch.long)
+        self.register_buffer("heads_template", src.template_bone_heads[gb].to(f32), persistent=False)
+        heads_blend = src.bone_heads_blendshapes[rows_t][:, gb]
+        self.register_buffer("heads_blend", heads_blend.to(f32), persistent=False)
+
+    def _register_phenotypes(self, src) -> None:
+        """What maps the six phenotype values to blend-shape coefficients (anny's mask, anchors and
+        projection)."""
+        from anny.models.phenotype import make_phenotype_anchors
+
+        f32 = torch.float32
+        self.register_buffer("pheno_mask", src.stacked_phenotype_blend_shapes_mask.to(f32), persistent=False)
+        mask = src.stacked_phenotype_blend_shapes_mask > 0.5
+        width = int(mask.sum(1).max())
+        factor_index = torch.full((mask.shape[0], width), mask.shape[1], dtype=torch.long)
+        for k, row in enumerate(mask):
+            cols = torch.nonzero(row).flatten()
+            factor_index[k, : cols.numel()] = cols
+        self.register_buffer("pheno_factor_index", factor_index, persistent=False)
+        proj = src.phenotype_blendshape_projection
+        self.register_buffer("pheno_proj", None if proj is None else proj.to(f32), persistent=False)
+        for k, v in make_phenotype_anchors(f32).items():
+            self.register_buffer(f"anchor_{k}", v, persistent=False)
+        self.register_buffer("reference_phenotype", torch.tensor(ANNY_REFERENCE_PHENOTYPE, dtype=f32),
+                             persistent=False)
 
     # ------------------------------------------------------------------ interface
     def skin_vertex_mask(self) -> torch.Tensor:
@@ -445,6 +429,42 @@ class AnnyBody(BodyModel):
 def build(spec: BodySpec) -> AnnyBody:
     """The embedded Anny on ``spec.device``; with ``spec.proportions``, ``ANNY_PROPORTIONS`` in its shape."""
     return AnnyBody(local_changes=ANNY_PROPORTIONS if spec.proportions else ()).to(spec.device)
+
+
+def _checked_local_changes(src, labels: list[str], local_changes: Sequence[str]) -> list[str]:
+    """``src``'s local-change labels, after checking it is the rig and phenotypes ``AnnyBody`` expects
+    and has every one of ``local_changes``."""
+    missing = [b for b in ANNY_POSED_BONES if b not in labels]
+    if missing:
+        raise RuntimeError(f"anny rig lacks bones {missing}; anny {getattr(src, 'config', '')}")
+    if list(src.phenotype_labels) != list(ANNY_SHAPE_NAMES):
+        raise RuntimeError(f"anny phenotypes {src.phenotype_labels} != {ANNY_SHAPE_NAMES}")
+    src_local = list(getattr(src, "local_change_labels", []))
+    unknown = [lab for lab in local_changes if lab not in src_local]
+    if unknown:
+        raise ValueError(f"anny source lacks local changes {unknown}; it has {len(src_local)}")
+    if any(lab in ("african", "asian", "caucasian") for lab in src.phenotype_labels):
+        raise RuntimeError("AnnyBody expects anny's default phenotypes (race held at its default)")
+    return src_local
+
+
+def _bone_groups(labels: list[str], parents: list[int]) -> tuple[list[int], dict[int, int], list[int]]:
+    """Bone groups: the root, then the posed bones (body_pose order); every bone skins with its group.
+    ``(group's bone index, group of each bone, parent group of each group (-1 for the root))``."""
+    group_bones = [0] + [labels.index(b) for b in ANNY_POSED_BONES]
+    group_of = {}
+    for b in range(len(labels)):
+        a = b
+        while a not in group_bones:
+            a = parents[a]
+        group_of[b] = group_bones.index(a)
+    group_parent = []
+    for g, b in enumerate(group_bones):
+        if g == 0:
+            group_parent.append(-1)
+            continue
+        group_parent.append(group_of[parents[b]])
+    return group_bones, group_of, group_parent
 
 
 def _apply(R: torch.Tensor, v: torch.Tensor) -> torch.Tensor:

@@ -109,6 +109,46 @@ def _mix(a: Term, b: Term) -> Term:
     return a[0] + b[0], [0.5 * w for w in a[1]] + [0.5 * w for w in b[1]], {}
 
 
+def _anatomical_terms(r: _Rules, H: dict[str, torch.Tensor]) -> dict[str, Term]:
+    """The anatomical markers' terms (``anatomical35``), from the rest mesh and the bone heads ``H``."""
+    t: dict[str, Term] = {}
+    sides = (("left", "L", 1.0), ("right", "R", -1.0))
+    for side, b, s in sides:
+        p = side[0]
+        xs = torch.tensor([s, 0.0, 0.0], dtype=torch.float64)
+        up = torch.tensor([0.0, 1.0, 0.0], dtype=torch.float64)
+        sh, el, wr = H[f"upperarm01.{b}"], H[f"lowerarm01.{b}"], H[f"wrist.{b}"]
+        t[f"{p}shoulder"] = r.nearest(sh + 0.1 * up, s)
+        d = (el - sh) / torch.linalg.norm(el - sh)
+        out = xs - (xs @ d) * d
+        out = out / torch.linalg.norm(out)
+        t[f"{p}_lelbow"] = r.nearest(el + 0.1 * out, s)
+        t[f"{p}_melbow"] = r.nearest(el - 0.1 * out, s)
+        fa = (wr - el) / torch.linalg.norm(wr - el)
+        u = H[f"finger2-1.{b}"] - H[f"finger5-1.{b}"]
+        u = u - (u @ fa) * fa
+        u = u / torch.linalg.norm(u)
+        t[f"{p}_lwrist"] = r.nearest(wr + 0.08 * u, s)
+        t[f"{p}_mwrist"] = r.nearest(wr - 0.08 * u, s)
+        hip, kn, an = H[f"upperleg01.{b}"], H[f"lowerleg01.{b}"], H[f"foot.{b}"]
+        t[f"{p}_ASIS"] = r.extreme(float(hip[0]), float(hip[1] + 0.07), 2, 1.0, s=s)
+        t[f"{p}_PSIS"] = r.extreme(float(s * 0.045), float(hip[1] + 0.10), 2, -1.0, s=s)
+        t[f"{p}_knee"] = r.nearest(kn + 0.12 * xs, s)
+        t[f"{p}_mknee"] = r.nearest(kn - 0.12 * xs, s)
+        t[f"{p}_ankle"] = r.nearest(an + 0.10 * xs, s)
+        t[f"{p}_mankle"] = r.nearest(an - 0.07 * xs, s)
+        t[f"{p}_5meta"] = r.nearest(H[f"toe5-1.{b}"] + 0.06 * xs, s)
+        t[f"{p}_toe"] = r.nearest(H[f"toe2-1.{b}"] + 0.08 * up, s)
+        bt = H[f"toe1-2.{b}"]
+        t[f"{p}_big_toe"] = r.extreme(float(bt[0]), float(bt[1]), 2, 1.0, 0.012, 0.03, s)
+        t[f"{p}_calc"] = r.extreme(float(an[0]), float(an[1] - 0.04), 2, -1.0, 0.015, 0.015, s)
+    clav_y = 0.5 * float(H["clavicle.L"][1] + H["clavicle.R"][1])
+    t["sternum"] = r.extreme(0.0, clav_y - 0.03, 2, 1.0, 0.015)
+    for name, bone in (("C7", "neck01"), ("T6", "spine02"), ("T11", "spine03"), ("L2", "spine04")):
+        t[name] = r.extreme(0.0, float(H[bone][1]), 2, -1.0, 0.015)
+    return t
+
+
 def build_anny_regressors(
     rest_vertices: torch.Tensor,
     rest_joints: torch.Tensor,
@@ -153,40 +193,7 @@ def build_anny_regressors(
     t["h36m_jaw"] = r.extreme(0.0, float(nose[1] - 0.075), 2, 1.0, 0.006, 0.006)
     t["h36m_head"] = _mix(coco["left_ear"], coco["right_ear"])
 
-    # anatomical markers
-    for side, b, s in sides:
-        p = side[0]
-        xs = torch.tensor([s, 0.0, 0.0], dtype=torch.float64)
-        up = torch.tensor([0.0, 1.0, 0.0], dtype=torch.float64)
-        sh, el, wr = H[f"upperarm01.{b}"], H[f"lowerarm01.{b}"], H[f"wrist.{b}"]
-        t[f"{p}shoulder"] = r.nearest(sh + 0.1 * up, s)
-        d = (el - sh) / torch.linalg.norm(el - sh)
-        out = xs - (xs @ d) * d
-        out = out / torch.linalg.norm(out)
-        t[f"{p}_lelbow"] = r.nearest(el + 0.1 * out, s)
-        t[f"{p}_melbow"] = r.nearest(el - 0.1 * out, s)
-        fa = (wr - el) / torch.linalg.norm(wr - el)
-        u = H[f"finger2-1.{b}"] - H[f"finger5-1.{b}"]
-        u = u - (u @ fa) * fa
-        u = u / torch.linalg.norm(u)
-        t[f"{p}_lwrist"] = r.nearest(wr + 0.08 * u, s)
-        t[f"{p}_mwrist"] = r.nearest(wr - 0.08 * u, s)
-        hip, kn, an = H[f"upperleg01.{b}"], H[f"lowerleg01.{b}"], H[f"foot.{b}"]
-        t[f"{p}_ASIS"] = r.extreme(float(hip[0]), float(hip[1] + 0.07), 2, 1.0, s=s)
-        t[f"{p}_PSIS"] = r.extreme(float(s * 0.045), float(hip[1] + 0.10), 2, -1.0, s=s)
-        t[f"{p}_knee"] = r.nearest(kn + 0.12 * xs, s)
-        t[f"{p}_mknee"] = r.nearest(kn - 0.12 * xs, s)
-        t[f"{p}_ankle"] = r.nearest(an + 0.10 * xs, s)
-        t[f"{p}_mankle"] = r.nearest(an - 0.07 * xs, s)
-        t[f"{p}_5meta"] = r.nearest(H[f"toe5-1.{b}"] + 0.06 * xs, s)
-        t[f"{p}_toe"] = r.nearest(H[f"toe2-1.{b}"] + 0.08 * up, s)
-        bt = H[f"toe1-2.{b}"]
-        t[f"{p}_big_toe"] = r.extreme(float(bt[0]), float(bt[1]), 2, 1.0, 0.012, 0.03, s)
-        t[f"{p}_calc"] = r.extreme(float(an[0]), float(an[1] - 0.04), 2, -1.0, 0.015, 0.015, s)
-    clav_y = 0.5 * float(H["clavicle.L"][1] + H["clavicle.R"][1])
-    t["sternum"] = r.extreme(0.0, clav_y - 0.03, 2, 1.0, 0.015)
-    for name, bone in (("C7", "neck01"), ("T6", "spine02"), ("T11", "spine03"), ("L2", "spine04")):
-        t[name] = r.extreme(0.0, float(H[bone][1]), 2, -1.0, 0.015)
+    t.update(_anatomical_terms(r, H))
 
     build: Callable[[str], KeypointRegressor] = lambda layout: KeypointRegressor.from_terms(  # noqa: E731
         layout, [t[n] for n in get_layout(layout).names], J)

@@ -46,6 +46,53 @@ def _first_decoded(rec: Recording, info: ChannelInfo) -> tuple[Any, int] | None:
 
 def discover(rec: Recording) -> None:
     """Fill ``rec`` with its cameras (streams, calibration, extrinsics), annotations and skipped topics."""
+    images, calibs, tfs, annotations = _channels_by_kind(rec)
+    rec.source.prefetch_first_messages([i.topic for i in images + calibs])
+    streams = _image_streams(rec, images)
+    if not streams:
+        raise InputError(f"{rec.path}: no camera image topics with frames (looked for foxglove."
+                         f"CompressedImage/RawImage and sensor_msgs Image/CompressedImage)")
+    tree = _read_tf(rec, tfs, {s.frame_id or s.name for s in streams.values()})
+    world = _choose_world(rec, tree, streams)
+    rec.world_frame = world
+    calib_by_ns, calib_by_frame = _calibrations(rec, calibs)
+
+    used_calibs: set[str] = set()
+    mismatched: dict[str, str] = {}
+    unusable: dict[str, str] = {}  # camera → why its model cannot be used (left out, with a warning)
+    for ns, st in streams.items():
+        match = calib_by_ns.get(ns) or calib_by_frame.get(st.frame_id)
+        cam = _camera(rec, st, match, tree, world, unusable, mismatched)
+        if match is not None:
+            used_calibs.add(match[0].topic)
+        rec.streams[st.name] = st
+        rec.cameras[st.name] = cam
+    for info in calibs:
+        if info.topic not in used_calibs and not any(s["topic"] == info.topic for s in rec.skipped):
+            _skip(rec, info, "calibration matches no image stream (by topic namespace or frame_id)")
+    names = {image_namespace(s.topic): s.name for s in rec.streams.values()}
+    for info in annotations:
+        cam = names.get(annotation_namespace(info.topic))
+        if cam is None:
+            _skip(rec, info, "annotations match no image stream by topic namespace")
+        else:
+            rec.annotation_topics.setdefault(cam, info.topic)
+
+    rec.all_cameras = sorted(rec.cameras)
+    rec.cameras = {c: rec.cameras[c] for c in rec.all_cameras}
+    rec.all_models = dict(rec.cameras)
+    _select(rec)
+    _leave_out_unusable(rec, unusable)
+    _check_views(rec)
+    for name in rec.cameras:
+        if name in mismatched:
+            raise InputError(mismatched[name])
+    _warn_missing(rec, world, tree)
+
+
+def _channels_by_kind(rec: Recording) -> tuple[list[ChannelInfo], ...]:
+    """``(images, calibrations, tfs, annotations)``: the channels with a schema we read and messages, by
+    topic; every other channel is skipped with its reason."""
     src = rec.source
     images: list[ChannelInfo] = []
     calibs: list[ChannelInfo] = []
@@ -74,17 +121,17 @@ def discover(rec: Recording) -> None:
             continue
         {M.KIND_IMAGE: images, M.KIND_CALIBRATION: calibs, M.KIND_TF: tfs,
          M.KIND_ANNOTATIONS: annotations}[kind].append(info)
+    return images, calibs, tfs, annotations
 
-    src.prefetch_first_messages([i.topic for i in images + calibs])
-    streams = _image_streams(rec, images)
-    if not streams:
-        raise InputError(f"{rec.path}: no camera image topics with frames (looked for foxglove."
-                         f"CompressedImage/RawImage and sensor_msgs Image/CompressedImage)")
-    tree = _read_tf(rec, tfs, {s.frame_id or s.name for s in streams.values()})
-    world = _choose_world(rec, tree, streams)
-    rec.world_frame = world
-    calib_by_ns: dict[str, tuple[ChannelInfo, M.CalibrationMessage]] = {}
-    calib_by_frame: dict[str, tuple[ChannelInfo, M.CalibrationMessage]] = {}
+
+_Calibrations = dict[str, tuple[ChannelInfo, M.CalibrationMessage]]
+
+
+def _calibrations(rec: Recording, calibs: list[ChannelInfo]) -> tuple[_Calibrations, _Calibrations]:
+    """Each calibration topic's first message, by topic namespace and by frame id (the first topic wins);
+    one that does not decode is skipped."""
+    calib_by_ns: _Calibrations = {}
+    calib_by_frame: _Calibrations = {}
     for info in calibs:
         first = _first_decoded(rec, info)
         if first is None:
@@ -97,68 +144,54 @@ def discover(rec: Recording) -> None:
         calib_by_ns.setdefault(calibration_namespace(info.topic), (info, cal))
         if cal.frame_id:
             calib_by_frame.setdefault(cal.frame_id.lstrip("/"), (info, cal))
+    return calib_by_ns, calib_by_frame
 
-    used_calibs: set[str] = set()
-    mismatched: dict[str, str] = {}
-    unusable: dict[str, str] = {}  # camera → why its model cannot be used (left out, with a warning)
-    for ns, st in streams.items():
-        match = calib_by_ns.get(ns) or calib_by_frame.get(st.frame_id)
-        frame = st.frame_id or (match[1].frame_id.lstrip("/") if match else "") or st.name
-        st.frame_id = frame
-        R = t = None
-        if tree is not None and world:
-            found = tree.lookup(world, frame)
-            if found is not None:
-                R_wc, t_wc = found
-                R, t = R_wc.T.copy(), -R_wc.T @ t_wc
-                chain = tree.chain(frame)
-                st.extrinsics_source = " → ".join(reversed(chain[: chain.index(world) + 1]))
-        if match is not None:
-            info, cal = match
+
+def _camera(
+    rec: Recording,
+    st: CameraStream,
+    match: tuple[ChannelInfo, M.CalibrationMessage] | None,
+    tree: TransformTree | None,
+    world: str,
+    unusable: dict[str, str],
+    mismatched: dict[str, str],
+) -> CameraModel:
+    """Stream ``st``'s camera model: its calibration ``match`` (or none: uncalibrated) and its world→camera
+    pose from TF. Sets ``st``'s frame, extrinsics source and calibration topic; notes in ``unusable`` a
+    model that cannot be used, in ``mismatched`` a calibration whose image size is not the stream's."""
+    frame = st.frame_id or (match[1].frame_id.lstrip("/") if match else "") or st.name
+    st.frame_id = frame
+    R = t = None
+    if tree is not None and world:
+        found = tree.lookup(world, frame)
+        if found is not None:
+            R_wc, t_wc = found
+            R, t = R_wc.T.copy(), -R_wc.T @ t_wc
+            chain = tree.chain(frame)
+            st.extrinsics_source = " → ".join(reversed(chain[: chain.index(world) + 1]))
+    if match is None:
+        cam = uncalibrated_camera(st.name, st.width, st.height, frame)
+        if R is not None:
+            cam = CameraModel(**{**cam.__dict__, "R_world_to_cam": R, "t_world_to_cam": t})
             try:
-                cam = camera_from_calibration(st.name, cal, frame, R, t)
+                check_camera(cam)
             except CalibrationError as error:
-                unusable[st.name] = f"{info.topic}: {error}"
-                cam = uncalibrated_camera(st.name, st.width, st.height, frame)
-            if cam.width == 0 or cam.height == 0:
-                cam = CameraModel(**{**cam.__dict__, "width": st.width, "height": st.height})
-            elif (cam.width, cam.height) != (st.width, st.height):
-                mismatched[st.name] = (
-                    f"{rec.path}: {st.topic}: images are {st.width}x{st.height} but {info.topic} says "
-                    f"{cam.width}x{cam.height}; fix the calibration or leave the camera out with --cameras")
-            st.calibration_topic = info.topic
-            used_calibs.add(info.topic)
-        else:
-            cam = uncalibrated_camera(st.name, st.width, st.height, frame)
-            if R is not None:
-                cam = CameraModel(**{**cam.__dict__, "R_world_to_cam": R, "t_world_to_cam": t})
-                try:
-                    check_camera(cam)
-                except CalibrationError as error:
-                    unusable[st.name] = f"TF: {error}"
-        rec.streams[st.name] = st
-        rec.cameras[st.name] = cam
-    for info in calibs:
-        if info.topic not in used_calibs and not any(s["topic"] == info.topic for s in rec.skipped):
-            _skip(rec, info, "calibration matches no image stream (by topic namespace or frame_id)")
-    names = {image_namespace(s.topic): s.name for s in rec.streams.values()}
-    for info in annotations:
-        cam = names.get(annotation_namespace(info.topic))
-        if cam is None:
-            _skip(rec, info, "annotations match no image stream by topic namespace")
-        else:
-            rec.annotation_topics.setdefault(cam, info.topic)
-
-    rec.all_cameras = sorted(rec.cameras)
-    rec.cameras = {c: rec.cameras[c] for c in rec.all_cameras}
-    rec.all_models = dict(rec.cameras)
-    _select(rec)
-    _leave_out_unusable(rec, unusable)
-    _check_views(rec)
-    for name in rec.cameras:
-        if name in mismatched:
-            raise InputError(mismatched[name])
-    _warn_missing(rec, world, tree)
+                unusable[st.name] = f"TF: {error}"
+        return cam
+    info, cal = match
+    try:
+        cam = camera_from_calibration(st.name, cal, frame, R, t)
+    except CalibrationError as error:
+        unusable[st.name] = f"{info.topic}: {error}"
+        cam = uncalibrated_camera(st.name, st.width, st.height, frame)
+    if cam.width == 0 or cam.height == 0:
+        cam = CameraModel(**{**cam.__dict__, "width": st.width, "height": st.height})
+    elif (cam.width, cam.height) != (st.width, st.height):
+        mismatched[st.name] = (
+            f"{rec.path}: {st.topic}: images are {st.width}x{st.height} but {info.topic} says "
+            f"{cam.width}x{cam.height}; fix the calibration or leave the camera out with --cameras")
+    st.calibration_topic = info.topic
+    return cam
 
 
 def _leave_out_unusable(rec: Recording, unusable: dict[str, str]) -> None:

@@ -183,22 +183,7 @@ class Recording:
             scan.stamps[name] = np.frombuffer(stamps_buf[name], dtype=np.int64)
             scan.log_times[name] = np.frombuffer(logs_buf[name], dtype=np.int64)
             scan.ordinals[name] = np.frombuffer(ords_buf[name], dtype=np.int64)
-        for name, (count, first, error) in broken.items():
-            self.warnings.append(f"{self.streams[name].topic}: {count} message(s) do not decode and were "
-                                 f"left out (first at log time {first} ns: {error})")
-        clock = "header stamps" if self.options.time_source == "header" else "log times"
-        for name, (dup, back, first) in rejected.items():
-            if dup or back:
-                self.warnings.append(
-                    f"{self.streams[name].topic}: {dup} frame(s) with duplicate and {back} with "
-                    f"non-monotonic {clock} left out (first at log time {first} ns)")
-        empty = [name for name in self.cameras if not scan.stamps[name].size]
-        if empty and len(empty) == len(self.cameras):
-            self.warnings.append(f"{self.path}: no camera has frames in the selected time range")
-        for name in empty if len(empty) < len(self.cameras) else ():
-            self.warnings.append(f"{self.streams[name].topic}: camera {name} has zero frames in the "
-                                 f"selected time range")
-        self.warnings += clock_warnings({self.streams[n].topic: s for n, s in scan.stamps.items()})
+        self._warn_scanned(scan, broken, rejected)
         tol = None if self.options.tolerance_ms is None else int(round(self.options.tolerance_ms * 1e6))
         grouped = group(scan.stamps, tolerance_ns=tol)
         lo_w, hi_w = self._window()
@@ -227,6 +212,29 @@ class Recording:
                                  f"{self.options.min_views} views dropped (--min-views)")
         self._scan = scan
         return scan
+
+    def _warn_scanned(
+        self, scan: _Scan, broken: dict[str, list[Any]], rejected: dict[str, list[int]]
+    ) -> None:
+        """Warnings after pass 1: messages that did not decode (``broken``: camera → [count, first log
+        time, error]), stamps out of order (``rejected``: camera → [duplicates, backwards, first log
+        time]), cameras without frames in range, clock problems between the cameras."""
+        for name, (count, first, error) in broken.items():
+            self.warnings.append(f"{self.streams[name].topic}: {count} message(s) do not decode and were "
+                                 f"left out (first at log time {first} ns: {error})")
+        clock = "header stamps" if self.options.time_source == "header" else "log times"
+        for name, (dup, back, first) in rejected.items():
+            if dup or back:
+                self.warnings.append(
+                    f"{self.streams[name].topic}: {dup} frame(s) with duplicate and {back} with "
+                    f"non-monotonic {clock} left out (first at log time {first} ns)")
+        empty = [name for name in self.cameras if not scan.stamps[name].size]
+        if empty and len(empty) == len(self.cameras):
+            self.warnings.append(f"{self.path}: no camera has frames in the selected time range")
+        for name in empty if len(empty) < len(self.cameras) else ():
+            self.warnings.append(f"{self.streams[name].topic}: camera {name} has zero frames in the "
+                                 f"selected time range")
+        self.warnings += clock_warnings({self.streams[n].topic: s for n, s in scan.stamps.items()})
 
     # -- pass 2 -------------------------------------------------------------------------------
     def _lazy_image(self, stream: CameraStream, info: ChannelInfo, data: bytes, log_time: int) -> LazyImage:

@@ -92,100 +92,128 @@ def write_glb(
     gltf = g.GLTF2(asset=g.Asset(generator="mvhmr-logs export", version="2.0"))
     gltf.scenes, gltf.scene = [g.Scene(nodes=[])], 0
     blob = _Blob(gltf)
-    f32, u16, u32 = g.FLOAT, g.UNSIGNED_SHORT, g.UNSIGNED_INT
     for k, (track, skel, names) in enumerate(people):
-        pid = track.person_id
-        base = len(gltf.nodes)
-        off = skel.offsets()
-        for j, name in enumerate(names):
-            gltf.nodes.append(
-                g.Node(
-                    name=f"person{pid}_{name}",
-                    translation=off[j].tolist(),
-                    children=[base + c for c in skel.children(j)],
-                )
-            )
-        ibm = np.tile(np.eye(4, dtype=np.float32), (len(names), 1, 1))
-        ibm[:, :3, 3] = -skel.rest_joints
-        ibm_acc = blob.add(ibm.transpose(0, 2, 1).reshape(-1, 16), f32, "MAT4")  # column-major
-        gltf.skins.append(
-            g.Skin(
-                name=f"person{pid}",
-                joints=list(range(base, base + len(names))),
-                skeleton=base,
-                inverseBindMatrices=ibm_acc,
-            )
-        )
-        joints_idx, weights = limit_influences(skel.skin_weights, max_influences)
-        attrs = g.Attributes(
-            POSITION=blob.add(
-                skel.rest_vertices.astype(np.float32), f32, "VEC3", g.ARRAY_BUFFER, minmax=True
-            ),
-            JOINTS_0=blob.add(joints_idx[:, :4], u16, "VEC4", g.ARRAY_BUFFER),
-            WEIGHTS_0=blob.add(weights[:, :4], f32, "VEC4", g.ARRAY_BUFFER),
-        )
-        if max_influences == 8:
-            attrs.JOINTS_1 = blob.add(joints_idx[:, 4:], u16, "VEC4", g.ARRAY_BUFFER)
-            attrs.WEIGHTS_1 = blob.add(weights[:, 4:], f32, "VEC4", g.ARRAY_BUFFER)
-        faces = blob.add(skel.faces.astype(np.uint32).reshape(-1), u32, "SCALAR", g.ELEMENT_ARRAY_BUFFER)
-        r, gr, b = person_colour(k)
-        gltf.materials.append(
-            g.Material(
-                name=f"person{pid}",
-                doubleSided=True,
-                pbrMetallicRoughness=g.PbrMetallicRoughness(
-                    baseColorFactor=[r, gr, b, 1.0], metallicFactor=0.0, roughnessFactor=0.8
-                ),
-            )
-        )
-        gltf.meshes.append(
-            g.Mesh(
-                name=f"person{pid}",
-                primitives=[g.Primitive(attributes=attrs, indices=faces, material=len(gltf.materials) - 1)],
-            )
-        )
-        gltf.nodes.append(
-            g.Node(name=f"person{pid}_body", mesh=len(gltf.meshes) - 1, skin=len(gltf.skins) - 1)
-        )
+        base = _add_skeleton(blob, track.person_id, skel, names)
+        _add_mesh(blob, track.person_id, skel, max_influences, person_colour(k))
         gltf.scenes[0].nodes += [base, len(gltf.nodes) - 1]
-
-        # animation: root translation (its joint's world position) and every joint's local rotation
-        local = rotation_matrices(track.global_orient, track.body_pose)
-        local[:, 0] = A @ local[:, 0]
-        jpos, _ = posed(body, track.global_orient, track.body_pose, track.shape, track.transl, vertices=False)
-        times = ((track.timestamp_ns - t0_ns) / 1e9).astype(np.float32)
-        t_acc = blob.add(times, f32, "SCALAR", minmax=True)
-        samplers = [
-            g.AnimationSampler(
-                input=t_acc,
-                output=blob.add((jpos[:, 0] @ A.T).astype(np.float32), f32, "VEC3"),
-                interpolation="LINEAR",
-            )
-        ]
-        channels = [
-            g.AnimationChannel(sampler=0, target=g.AnimationChannelTarget(node=base, path="translation"))
-        ]
-        quats = (
-            Rotation.from_matrix(local.reshape(-1, 3, 3)).as_quat().reshape(track.num_frames, -1, 4)
-        )  # xyzw
-        for i in range(1, len(quats)):  # one hemisphere from key to key, so LINEAR takes the short way
-            flip = (quats[i] * quats[i - 1]).sum(-1) < 0
-            quats[i, flip] *= -1
-        for j in range(len(names)):
-            samplers.append(
-                g.AnimationSampler(
-                    input=t_acc,
-                    output=blob.add(quats[:, j].astype(np.float32), f32, "VEC4"),
-                    interpolation="LINEAR",
-                )
-            )
-            channels.append(
-                g.AnimationChannel(
-                    sampler=len(samplers) - 1, target=g.AnimationChannelTarget(node=base + j, path="rotation")
-                )
-            )
-        gltf.animations.append(g.Animation(name=f"person{pid}", samplers=samplers, channels=channels))
+        _add_animation(blob, track, body, A, t0_ns, base, len(names))
     gltf.buffers = [g.Buffer(byteLength=len(blob.data))]
     gltf.set_binary_blob(bytes(blob.data))
     gltf.save_binary(str(path))
     return path
+
+
+def _add_skeleton(blob: _Blob, pid: int, skel: Skeleton, names: tuple[str, ...]) -> int:
+    """Person ``pid``'s joint nodes (rest translations) and skin; returns its root node's index."""
+    import pygltflib as g
+
+    gltf = blob.gltf
+    base = len(gltf.nodes)
+    off = skel.offsets()
+    for j, name in enumerate(names):
+        gltf.nodes.append(
+            g.Node(
+                name=f"person{pid}_{name}",
+                translation=off[j].tolist(),
+                children=[base + c for c in skel.children(j)],
+            )
+        )
+    ibm = np.tile(np.eye(4, dtype=np.float32), (len(names), 1, 1))
+    ibm[:, :3, 3] = -skel.rest_joints
+    ibm_acc = blob.add(ibm.transpose(0, 2, 1).reshape(-1, 16), g.FLOAT, "MAT4")  # column-major
+    gltf.skins.append(
+        g.Skin(
+            name=f"person{pid}",
+            joints=list(range(base, base + len(names))),
+            skeleton=base,
+            inverseBindMatrices=ibm_acc,
+        )
+    )
+    return base
+
+
+def _add_mesh(
+    blob: _Blob, pid: int, skel: Skeleton, max_influences: int, colour: tuple[float, float, float]
+) -> None:
+    """Person ``pid``'s rest mesh, skinned to the last skin added, its material, and the node holding it."""
+    import pygltflib as g
+
+    gltf = blob.gltf
+    f32, u16, u32 = g.FLOAT, g.UNSIGNED_SHORT, g.UNSIGNED_INT
+    joints_idx, weights = limit_influences(skel.skin_weights, max_influences)
+    attrs = g.Attributes(
+        POSITION=blob.add(
+            skel.rest_vertices.astype(np.float32), f32, "VEC3", g.ARRAY_BUFFER, minmax=True
+        ),
+        JOINTS_0=blob.add(joints_idx[:, :4], u16, "VEC4", g.ARRAY_BUFFER),
+        WEIGHTS_0=blob.add(weights[:, :4], f32, "VEC4", g.ARRAY_BUFFER),
+    )
+    if max_influences == 8:
+        attrs.JOINTS_1 = blob.add(joints_idx[:, 4:], u16, "VEC4", g.ARRAY_BUFFER)
+        attrs.WEIGHTS_1 = blob.add(weights[:, 4:], f32, "VEC4", g.ARRAY_BUFFER)
+    faces = blob.add(skel.faces.astype(np.uint32).reshape(-1), u32, "SCALAR", g.ELEMENT_ARRAY_BUFFER)
+    r, gr, b = colour
+    gltf.materials.append(
+        g.Material(
+            name=f"person{pid}",
+            doubleSided=True,
+            pbrMetallicRoughness=g.PbrMetallicRoughness(
+                baseColorFactor=[r, gr, b, 1.0], metallicFactor=0.0, roughnessFactor=0.8
+            ),
+        )
+    )
+    gltf.meshes.append(
+        g.Mesh(
+            name=f"person{pid}",
+            primitives=[g.Primitive(attributes=attrs, indices=faces, material=len(gltf.materials) - 1)],
+        )
+    )
+    gltf.nodes.append(
+        g.Node(name=f"person{pid}_body", mesh=len(gltf.meshes) - 1, skin=len(gltf.skins) - 1)
+    )
+
+
+def _add_animation(
+    blob: _Blob, track: PersonTrack, body, A: np.ndarray, t0_ns: int, base: int, num_joints: int
+) -> None:
+    """The track's animation: the root's translation (its joint's position, Y up) and every joint's
+    local rotation, LINEAR, at the rows' times in seconds from ``t0_ns``; joint nodes from ``base``."""
+    import pygltflib as g
+
+    f32 = g.FLOAT
+    local = rotation_matrices(track.global_orient, track.body_pose)
+    local[:, 0] = A @ local[:, 0]
+    jpos, _ = posed(body, track.global_orient, track.body_pose, track.shape, track.transl, vertices=False)
+    times = ((track.timestamp_ns - t0_ns) / 1e9).astype(np.float32)
+    t_acc = blob.add(times, f32, "SCALAR", minmax=True)
+    samplers = [
+        g.AnimationSampler(
+            input=t_acc,
+            output=blob.add((jpos[:, 0] @ A.T).astype(np.float32), f32, "VEC3"),
+            interpolation="LINEAR",
+        )
+    ]
+    channels = [
+        g.AnimationChannel(sampler=0, target=g.AnimationChannelTarget(node=base, path="translation"))
+    ]
+    quats = (
+        Rotation.from_matrix(local.reshape(-1, 3, 3)).as_quat().reshape(track.num_frames, -1, 4)
+    )  # xyzw
+    for i in range(1, len(quats)):  # one hemisphere from key to key, so LINEAR takes the short way
+        flip = (quats[i] * quats[i - 1]).sum(-1) < 0
+        quats[i, flip] *= -1
+    for j in range(num_joints):
+        samplers.append(
+            g.AnimationSampler(
+                input=t_acc,
+                output=blob.add(quats[:, j].astype(np.float32), f32, "VEC4"),
+                interpolation="LINEAR",
+            )
+        )
+        channels.append(
+            g.AnimationChannel(
+                sampler=len(samplers) - 1, target=g.AnimationChannelTarget(node=base + j, path="rotation")
+            )
+        )
+    blob.gltf.animations.append(g.Animation(name=f"person{track.person_id}", samplers=samplers,
+                                            channels=channels))
