@@ -9,7 +9,7 @@ PACKAGE = Path(__file__).resolve().parents[1] / "mvhmr_logs"
 # distributed/ sits below pipeline: pipeline hands the runner its worker function
 RANK = {"geometry": 0, "body": 1, "detect": 2, "backbones": 2, "tta": 3, "eval": 3.5, "export": 4,
         "interop": 4, "distributed": 4.5, "pipeline": 5, "cli": 6}
-ANYWHERE = {"ingest", "types", "errors", "config", "safe_pickle", "__init__"}
+ANYWHERE = {"ingest", "types", "errors", "config", "safe_pickle", "registry", "__init__"}
 
 
 def _room(module: str) -> str | None:

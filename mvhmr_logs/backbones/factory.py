@@ -9,13 +9,12 @@ with a one-line error naming the file to get when one is missing. No downloads.
 
 from __future__ import annotations
 
-from importlib import import_module
 from typing import Any
 
+from mvhmr_logs import registry
 from mvhmr_logs.backbones.base import Backbone
 from mvhmr_logs.backbones.spec import BackboneSpec
 from mvhmr_logs.body.base import BodyModel
-from mvhmr_logs.errors import ConfigError
 
 BACKBONES: dict[str, str] = {
     "blazepose-fit": "mvhmr_logs.backbones.blazepose_fit",
@@ -27,9 +26,7 @@ BACKBONES: dict[str, str] = {
 
 def build_backbone(name: str, spec: BackboneSpec) -> Backbone:
     """The backbone called ``name`` (a key of ``BACKBONES``) built from ``spec``."""
-    if name not in BACKBONES:
-        raise ConfigError(f"unknown backbone {name!r}; choose one of {', '.join(BACKBONES)}")
-    return import_module(BACKBONES[name]).build(spec)
+    return registry.build(BACKBONES, "backbone", name, spec)
 
 
 def make_backbone(name: str, body_model: BodyModel | None, **settings: Any) -> Backbone:

@@ -7,13 +7,12 @@ model is built; keypoint layouts and mapping live in ``mvhmr_logs.body.keypoints
 
 from __future__ import annotations
 
-from importlib import import_module
 from pathlib import Path
 
 import torch
 
+from mvhmr_logs import registry
 from mvhmr_logs.body.base import BodyModel, BodyOutput, BodySpec
-from mvhmr_logs.errors import ConfigError
 
 BODY_MODELS: dict[str, str] = {
     "anny": "mvhmr_logs.body.anny",
@@ -23,9 +22,7 @@ BODY_MODELS: dict[str, str] = {
 
 def build_body_model(name: str, spec: BodySpec) -> BodyModel:
     """The body model called ``name`` (a key of ``BODY_MODELS``) built from ``spec``."""
-    if name not in BODY_MODELS:
-        raise ConfigError(f"unknown body model {name!r}; choose one of {', '.join(BODY_MODELS)}")
-    return import_module(BODY_MODELS[name]).build(spec)
+    return registry.build(BODY_MODELS, "body model", name, spec)
 
 
 def load_body_model(

@@ -12,12 +12,11 @@ Subject selection across views and time, and left/right swap fixing, are in
 
 from __future__ import annotations
 
-from importlib import import_module
 from pathlib import Path
 from typing import Any
 
+from mvhmr_logs import registry
 from mvhmr_logs.detect.base import Detector, DetectorSpec
-from mvhmr_logs.errors import ConfigError
 
 DETECTORS: dict[str, str] = {
     "blazepose": "mvhmr_logs.detect.blazepose",
@@ -28,9 +27,7 @@ DETECTORS: dict[str, str] = {
 
 def build_detector(name: str, spec: DetectorSpec) -> Detector:
     """The detector called ``name`` (a key of ``DETECTORS``) built from ``spec``."""
-    if name not in DETECTORS:
-        raise ConfigError(f"unknown detector {name!r}; choose one of {', '.join(DETECTORS)}")
-    return import_module(DETECTORS[name]).build(spec)
+    return registry.build(DETECTORS, "detector", name, spec)
 
 
 def make_detector(

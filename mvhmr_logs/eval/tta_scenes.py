@@ -59,16 +59,9 @@ def _body(body: BodyModel, go, bp, sh, tr, layouts=()):
 
 
 def make_scene(
-    body: BodyModel,
-    frames: int = 2,
-    views: int = 4,
-    seed: int = 0,
-    orient_noise: float = 0.15,
-    pose_noise: float = 0.15,
-    shape_noise: float = 0.5,
-    depth_noise: float = 0.12,
-    px_noise: float = 2.0,
-    layouts: tuple[str, ...] = ("coco17", "anatomical35"),
+    body: BodyModel, frames: int = 2, views: int = 4, seed: int = 0,
+    orient_noise: float = 0.15, pose_noise: float = 0.15, shape_noise: float = 0.5, depth_noise: float = 0.12,
+    px_noise: float = 2.0, layouts: tuple[str, ...] = ("coco17", "anatomical35"),
 ) -> Scene:
     """``frames`` independent poses seen by ``views`` ring cameras, with noisy per-view estimates and 2D."""
     rng = np.random.default_rng(seed)
