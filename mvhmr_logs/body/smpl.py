@@ -37,10 +37,11 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from mvhmr_logs.body.base import BodyModel, BodyOutput
+from mvhmr_logs.body.base import BodyModel, BodyOutput, BodySpec
 from mvhmr_logs.body.keypoints import LAYOUTS, KeypointRegressor, get_layout
 from mvhmr_logs.errors import ModelFileError
 from mvhmr_logs.geometry.rotations import to_rotmat
+from mvhmr_logs.geometry.sampling import farthest_point_sampling
 from mvhmr_logs.safe_pickle import load_pickle, plain_globals
 
 SMPL_JOINT_NAMES = (
@@ -417,13 +418,13 @@ def _smpl_regressors(j19: np.ndarray | None) -> dict[str, KeypointRegressor]:
     return {name: KeypointRegressor.from_terms(name, t, J) for name, t in terms.items()}
 
 
+def build(spec: BodySpec) -> SMPLBody:
+    """SMPL from ``spec.smpl_model_path`` on ``spec.device`` (``ModelFileError`` naming what to get)."""
+    return SMPLBody(spec.smpl_model_path).to(spec.device)
+
+
 def _fps(verts: torch.Tensor, seed_point: torch.Tensor, n: int) -> torch.Tensor:
+    """``n`` vertex ids (sorted) by farthest-point sampling, seeded at the vertex nearest ``seed_point``."""
     pts = verts.double()
     first = int(torch.argmin(torch.linalg.norm(pts - seed_point.double(), dim=-1)))
-    chosen = [first]
-    dist = torch.linalg.norm(pts - pts[first], dim=-1)
-    for _ in range(n - 1):
-        nxt = int(torch.argmax(dist))
-        chosen.append(nxt)
-        dist = torch.minimum(dist, torch.linalg.norm(pts - pts[nxt], dim=-1))
-    return torch.sort(torch.tensor(chosen)).values
+    return torch.sort(farthest_point_sampling(pts, n, start=first)).values
