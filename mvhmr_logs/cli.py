@@ -12,6 +12,8 @@ import typer
 
 from mvhmr_logs import __version__
 from mvhmr_logs.errors import MvhmrError
+from mvhmr_logs.settings import ProcessOptions
+from mvhmr_logs.settings.flags import with_setting_flags
 
 app = typer.Typer(
     add_completion=False,
@@ -74,81 +76,24 @@ def models_fetch(
 
 # -- process (pipeline) -----------------------------------------------------------------------------
 @app.command("process")
+@with_setting_flags(ProcessOptions, after="recording")
 def process_cmd(
     recording: str = typer.Argument(..., help="The multi-camera MCAP file."),
-    out: str = typer.Option(None, "-o", "--out", help="Output folder (default: <capture stem>.mvhmr/)."),
     config: str = typer.Option(None, "--config", help="TOML file with any of these settings (flags win)."),
-    mode: str = typer.Option(
-        None,
-        "--mode",
-        help="auto (default) | calibrated | calibration-free | self-calibrated (poses from the person).",
-    ),
-    cameras: str = typer.Option(None, "--cameras", help="Comma-separated camera names (default: all)."),
-    start: float = typer.Option(None, "--start", help="Seconds from the recording start."),
-    end: float = typer.Option(None, "--end", help="Seconds from the recording start."),
-    every: int = typer.Option(None, "--every", help="Keep every N-th frame set (default 1)."),
-    min_views: int = typer.Option(None, "--min-views", help="Fewest views seeing the subject."),
-    steps: int = typer.Option(None, "--steps", help="TTA steps (default: the backbone's table)."),
-    backbone: str = typer.Option(None, "--backbone", help="blazepose-fit | hmr2 | camerahmr | tokenhmr."),
-    checkpoint: str = typer.Option(None, "--checkpoint", help="Backbone checkpoint file (paper backbones)."),
-    component: str = typer.Option(
-        None, "--component", help="What TTA optimises: learned_token | query_token | decoder | params."
-    ),
-    preset: str = typer.Option(
-        None, "--preset", help="paper: the paper's own configuration (none of our additions; docs/method.md)."
-    ),
-    detector: str = typer.Option(None, "--detector", help="blazepose (default) | synthpose | log."),
-    detector_weights: str = typer.Option(None, "--detector-weights", help="SynthPose checkpoint folder."),
-    models_dir: str = typer.Option(None, "--models-dir", help="Folder with the BlazePose model files."),
-    max_people: int = typer.Option(
-        None,
-        "--max-people",
-        help="People to track, each under its own person id (recorded or self-calibrated poses; default 1).",
-    ),
-    subject_height: float = typer.Option(
-        None, "--subject-height", help="The person's height (m): the scale of a self-calibrated rig."
-    ),
-    flip_test: bool = typer.Option(
-        None, "--flip-test/--no-flip-test",
-        help="BlazePose reads each crop mirrored too and averages (2x its time; default: with one person).",
-    ),
-    body_model: str = typer.Option(None, "--body-model", help="anny (default) | smpl."),
-    smpl_model: str = typer.Option(None, "--smpl-model", help="Your SMPL model file."),
-    device: str = typer.Option(None, "--device", help="auto (default: CUDA when available) | cpu | cuda."),
-    batch_frames: int = typer.Option(None, "--batch-frames", help="Frame sets per chunk (default 32)."),
-    rrd_images: str = typer.Option(None, "--rrd-images", help="none | thumb (default) | full."),
-    rrd_every: int = typer.Option(
-        None, "--rrd-every", help="run.rrd shows every N-th frame set (default 1); the tracks keep all."
-    ),
-    overwrite: bool = typer.Option(None, "--overwrite", help="Start again instead of resuming."),
-    quiet: bool = typer.Option(None, "--quiet", help="No progress output."),
-    workers: int = typer.Option(None, "--workers", help="Worker processes sharing the chunks (default 1)."),
-    executor: str = typer.Option(None, "--executor", help="processes (default: this machine) | ray."),
-    ray_address: str = typer.Option(None, "--ray-address", help="Ray cluster to join (default: start one)."),
-    worker_threads: int = typer.Option(None, "--worker-threads", help="Torch threads per worker."),
     export: str = typer.Option(None, "--export", help="Also write these formats at the end (export --to)."),
+    flags: dict | None = None,
 ) -> None:
     """Recording → tracks.parquet (body tracks), traces.parquet, run.rrd (Rerun) and run.json."""
-    from mvhmr_logs.export.options import load_options
-    from mvhmr_logs.pipeline import RichProgress, process
+    from mvhmr_logs.settings import load_options
 
+    options = load_options(recording, flags or {}, config)  # bad settings fail before the models load
     if export is not None:
         from mvhmr_logs.interop import check_available, parse_formats
 
         formats = parse_formats(export)  # a typo or a missing tool fails before the run, not after it
         check_available(formats)
+    from mvhmr_logs.pipeline import RichProgress, process
 
-    flags = {"out_dir": out, "mode": mode, "cameras": cameras, "start_s": start, "end_s": end, "every": every,
-             "min_views": min_views, "steps": steps, "backbone": backbone, "checkpoint": checkpoint,
-             "detector": detector, "detector_weights": detector_weights, "models_dir": models_dir,
-             "max_people": max_people, "subject_height_m": subject_height, "flip_test": flip_test,
-             "body_model": body_model,
-             "smpl_model": smpl_model, "device": device,
-             "batch_frames": batch_frames, "rrd_images": rrd_images, "rrd_every": rrd_every,
-             "overwrite": overwrite, "quiet": quiet, "workers": workers, "executor": executor,
-             "ray_address": ray_address, "worker_threads": worker_threads,
-             "component": component, "preset": preset}
-    options = load_options(recording, flags, config)
     progress = RichProgress(quiet=options.quiet)
     result = process(options, progress=progress)
     if not options.quiet:
@@ -163,6 +108,24 @@ def process_cmd(
 
         for done in export_formats(result.out_dir, formats):
             _say_exported(done)
+
+
+# -- config (settings) -----------------------------------------------------------------------------
+@app.command("config")
+def config_cmd(
+    dump: bool = typer.Option(False, "--dump", help="Write a commented TOML template of every setting."),
+    out: str = typer.Option(None, "-o", "--out", help="Write it to this file (default: stdout)."),
+) -> None:
+    """The settings of process as a TOML file for --config: every key, its default and what it does."""
+    from mvhmr_logs.settings.template import write_template
+
+    if not dump:
+        raise typer.BadParameter("say what to do: --dump (the template of every setting)")
+    text = write_template(out)
+    if out is None:
+        typer.echo(text, nl=False)
+    else:
+        typer.echo(f"wrote {out}", err=True)
 
 
 # -- smooth (export) --------------------------------------------------------------------------------
@@ -239,8 +202,8 @@ def demo_cmd(
 
     from mvhmr_logs.body import load_body_model
     from mvhmr_logs.eval.demo import read_ground_truth, score_people, score_tracks, write_demo_recording
-    from mvhmr_logs.export.options import load_options
     from mvhmr_logs.pipeline import RichProgress, process
+    from mvhmr_logs.settings import load_options
 
     if frames < 2:
         raise typer.BadParameter("--frames must be at least 2")

@@ -74,6 +74,9 @@ class TTAConfig:
     landmark_points: str = "all-but-hips"  # face | all-but-hips | all: the points it may redefine
     landmark_frames: int = 32
     landmark_ridge: float = 1e-4
+    # The steps of that first fit: ``steps``, but at least this many (an unconverged first fit would
+    # teach its own errors as landmark offsets): ``landmark_fit_steps()``.
+    landmark_min_steps: int = 100
     # Ours (calibrated runs with virtual_2d > 0): the factor on the virtual view's consistency terms
     # (L_virtual_con) in a frame where L_virtual_2d sees the subject in two calibrated cameras or more.
     # 1 = the paper's tie to the per-view bodies; 0 = the fused body follows the cameras' 2D alone,
@@ -82,6 +85,10 @@ class TTAConfig:
     # Ours (calibrated runs): drop a view's keypoint that disagrees with the other calibrated views'
     # triangulation by more than this many subject box sides (Pose2Sim's camera exclusion; 0 = off).
     view_outlier: float = 0.0
+
+    def landmark_fit_steps(self) -> int:
+        """TTA steps of the landmark calibration's first fit: ``max(steps, landmark_min_steps)``."""
+        return max(self.steps, self.landmark_min_steps)
 
     def with_overrides(self, **changes: object) -> TTAConfig:
         unknown = set(changes) - {f.name for f in dataclasses.fields(self)}

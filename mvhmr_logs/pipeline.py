@@ -30,11 +30,10 @@ import torch
 from mvhmr_logs.backbones.base import Backbone
 from mvhmr_logs.body.base import BodyModel
 from mvhmr_logs.body.keypoints import get_layout
-from mvhmr_logs.config import TTAConfig, resolve_tta
+from mvhmr_logs.config import TTAConfig
 from mvhmr_logs.detect.base import Detector
 from mvhmr_logs.errors import ConfigError, InputError
 from mvhmr_logs.export.chunked import ChunkRecord, FrameRangeReader, chunk_predecessors, plan_chunks
-from mvhmr_logs.export.options import ProcessOptions
 from mvhmr_logs.export.outdir import prepare_output_dir
 from mvhmr_logs.export.parquet import TraceRows, TracksWriter, finite_rows, tracks_metadata
 from mvhmr_logs.export.rrd import APPLICATION_ID, BodyVisual, FrameVisual, RrdWriter, frame_name, thumbnail
@@ -43,6 +42,7 @@ from mvhmr_logs.export.stitching import ENDS_KEY, SEGMENT_KEY, person_ends
 from mvhmr_logs.export.views import reproject_all
 from mvhmr_logs.ingest import IngestOptions, open_recording
 from mvhmr_logs.ingest.bad_frames import decode_warnings, drop_undecodable_views
+from mvhmr_logs.settings import ProcessOptions
 from mvhmr_logs.tta.landmarks import FACE_POINTS
 from mvhmr_logs.types import BodyTrackRow, CameraModel, Detections, FrameSet, LazyImage
 
@@ -65,7 +65,6 @@ RIG_SEGMENTS = tuple(  # keypoint pairs a person keeps at one distance, for the 
 ) + (("left_shoulder", "right_shoulder"), ("left_hip", "right_hip"))
 RIG_ROUNDS = 2
 RIG_FRAMES = 32  # frame sets a self-calibrated run recovers its camera poses from
-LANDMARK_MIN_STEPS = 100  # TTA steps of the fit the calibration learns from, whatever --steps says
 
 
 class SimulatedCrash(RuntimeError):
@@ -260,7 +259,7 @@ class Pipeline:
         items, _, _ = self._detect(framesets, scratch, timer, want_images=False)
         self.restore_people(None)  # the run's own subject tracking starts afresh
         # an unconverged first fit would teach its own errors as landmark offsets
-        fit = self.tta_config.with_overrides(steps=max(self.tta_config.steps, LANDMARK_MIN_STEPS))
+        fit = self.tta_config.with_overrides(steps=self.tta_config.landmark_fit_steps())
         results = self._estimate_and_fuse(items, scratch, timer, fit) if items else []
         if not results:
             return None
@@ -701,9 +700,7 @@ def _build_stages(
         flip_test=options.uses_flip_test(),
     )
     paths = {"checkpoint": options.checkpoint} if options.checkpoint is not None else {}
-    tta = resolve_tta(
-        options.backbone, options.tta, preset=options.preset, component=options.component, steps=options.steps
-    )
+    tta = options.tta_config
     backbone = make_backbone(options.backbone, body, device=device, component=tta.component, **paths)
     return Pipeline(options, cameras, mode, device, body, detector, backbone, tta)
 

@@ -18,10 +18,10 @@ import torch
 
 from mvhmr_logs.body.base import BodyModel
 from mvhmr_logs.body.keypoints import get_layout
-from mvhmr_logs.export.options import ProcessOptions
 from mvhmr_logs.geometry.projection import look_at
 from mvhmr_logs.geometry.rotations import axis_angle_to_rotmat
 from mvhmr_logs.ingest.writer import FoxgloveMcapWriter
+from mvhmr_logs.settings import ProcessOptions
 from mvhmr_logs.types import CameraModel
 
 WIDTH, HEIGHT, FOCAL = 240, 320, 260.0

@@ -12,7 +12,7 @@ from pipeline_scene import write_scene
 
 from mvhmr_logs.config import COMPONENTS, paper_tta, resolve_tta, tta_defaults
 from mvhmr_logs.errors import ConfigError
-from mvhmr_logs.export.options import ProcessOptions, load_options
+from mvhmr_logs.settings import ProcessOptions, load_options
 
 # The supplementary's "Hyper-parameters for each model" (tab:Hyper-parameters), per column:
 # η, λ_reg_orient, λ_con_{orient,pose,betas}, λ_con_vertice; the rows shared by all columns below.

@@ -202,8 +202,8 @@ def test_calibration_free_run_of_the_demo_gets_the_body_right(demo, anny_body, t
     """Without extrinsics nothing checks BlazePose's left and right across views but their 3D shapes;
     a rendered gait whose mirror image is nearly itself must keep its (right) labels, else the fused
     body comes out mirrored (PA-MPJPE 171 mm on the 16-frame demo before the check had its margin)."""
-    from mvhmr_logs.export.options import ProcessOptions
     from mvhmr_logs.pipeline import process
+    from mvhmr_logs.settings import ProcessOptions
 
     out = tmp_path / "free"
     process(ProcessOptions(input=demo.path, out_dir=out, mode="calibration-free", rrd_images="none",

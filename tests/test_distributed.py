@@ -16,9 +16,9 @@ from mvhmr_logs.distributed import run_distributed, split_plan
 from mvhmr_logs.distributed.runner import absolute_paths
 from mvhmr_logs.errors import ConfigError, InputError
 from mvhmr_logs.export.chunked import ChunkRecord, plan_chunks
-from mvhmr_logs.export.options import ProcessOptions
 from mvhmr_logs.export.rrd import rows_per_entity
 from mvhmr_logs.pipeline import process
+from mvhmr_logs.settings import ProcessOptions
 
 
 def _record(first: int, last: int) -> ChunkRecord:

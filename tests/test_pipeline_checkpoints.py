@@ -21,9 +21,9 @@ from fake_smpl import write_fake_smpl
 from pipeline_scene import FRAMES, NO_PERSON, ONE_VIEW, write_scene
 
 from mvhmr_logs.body.keypoints import get_layout
-from mvhmr_logs.export.options import ProcessOptions
 from mvhmr_logs.export.rrd import CURVE_ROOT, layout_edges
 from mvhmr_logs.pipeline import process
+from mvhmr_logs.settings import ProcessOptions
 
 pytestmark = pytest.mark.slow  # whole runs of the pipeline (about 10 s each here)
 

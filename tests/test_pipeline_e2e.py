@@ -12,11 +12,11 @@ import rerun as rr
 from pipeline_scene import FRAMES, NO_PERSON, ONE_VIEW, STEPS, scene_options, write_scene
 
 from mvhmr_logs.errors import ConfigError
-from mvhmr_logs.export.options import ProcessOptions, load_options
 from mvhmr_logs.export.rrd import rows_per_entity
 from mvhmr_logs.export.schema import coco17_names, metadata_keys, tracks_schema
 from mvhmr_logs.export.views import pixel_errors, project_into
 from mvhmr_logs.pipeline import SimulatedCrash, process
+from mvhmr_logs.settings import ProcessOptions, load_options
 
 pytestmark = pytest.mark.slow  # whole runs of the pipeline: minutes on 2 busy cores
 

@@ -10,8 +10,8 @@ from pipeline_scene import LAYOUT, NO_PERSON, ONE_VIEW, project, write_scene
 
 from mvhmr_logs.body.keypoints import get_layout
 from mvhmr_logs.errors import ConfigError
-from mvhmr_logs.export.options import ProcessOptions
 from mvhmr_logs.pipeline import LANDMARKS_FILE, SimulatedCrash, process
+from mvhmr_logs.settings import ProcessOptions
 
 pytestmark = pytest.mark.slow
 

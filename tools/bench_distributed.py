@@ -35,8 +35,8 @@ import pyarrow.parquet as pq
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from mvhmr_logs.export.options import ProcessOptions  # noqa: E402
 from mvhmr_logs.pipeline import process  # noqa: E402
+from mvhmr_logs.settings import ProcessOptions  # noqa: E402
 
 
 def _run(recording: Path, out: Path, **kw) -> tuple[float, dict]:

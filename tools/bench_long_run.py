@@ -34,10 +34,10 @@ from mvhmr_logs.body import load_body_model  # noqa: E402
 from mvhmr_logs.eval.demo import T0_NS, demo_motion  # noqa: E402
 from mvhmr_logs.eval.rigs import make_rig  # noqa: E402
 from mvhmr_logs.eval.synthetic import pose_body  # noqa: E402
-from mvhmr_logs.export.options import ProcessOptions  # noqa: E402
 from mvhmr_logs.export.views import project_into  # noqa: E402
 from mvhmr_logs.ingest.writer import FoxgloveMcapWriter  # noqa: E402
 from mvhmr_logs.pipeline import process  # noqa: E402
+from mvhmr_logs.settings import ProcessOptions  # noqa: E402
 
 LAYOUT = "blazepose33"
 CYCLE_FRAMES = 60

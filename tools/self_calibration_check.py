@@ -24,10 +24,10 @@ import pyarrow.parquet as pq
 import torch
 
 from mvhmr_logs.detect.rig import Rig, poses_in_frame_of
-from mvhmr_logs.export.options import ProcessOptions
 from mvhmr_logs.geometry.procrustes import similarity_procrustes
 from mvhmr_logs.ingest import IngestOptions, open_recording
 from mvhmr_logs.pipeline import RIG_FILE, process
+from mvhmr_logs.settings import ProcessOptions
 
 
 def compare_rigs(rig: Rig, cameras: dict) -> dict:

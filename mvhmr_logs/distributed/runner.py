@@ -32,7 +32,7 @@ from typing import Any
 
 from mvhmr_logs.errors import ConfigError, MvhmrError
 from mvhmr_logs.export.chunked import ChunkRecord, read_record
-from mvhmr_logs.export.options import ProcessOptions
+from mvhmr_logs.settings import ProcessOptions
 
 POLL_S = 1.0  # how often the owner looks for finished parts
 Chunk = tuple[int, int]  # (first_frame, last_frame), inclusive
