@@ -48,11 +48,11 @@ class Setting:
 
 
 class SettingError(ConfigError):
-    """A setting's value is invalid: ``name`` is the field, the message names its flag."""
+    """A setting's value is invalid: ``name`` is the field; the message names its flag (or key)."""
 
-    def __init__(self, name: str, problem: str) -> None:
+    def __init__(self, name: str, meta: Setting, problem: str) -> None:
         self.name, self.problem = name, problem
-        super().__init__(f"{flag_of(name)} {problem}")
+        super().__init__(f"{meta.long_flag or f'setting {toml_key(name, meta)!r}'} {problem}")
 
 
 def setting(default: Any = None, help: str = "", **meta: Any) -> Any:
@@ -60,21 +60,6 @@ def setting(default: Any = None, help: str = "", **meta: Any) -> Any:
     if "flag" in meta and isinstance(meta["flag"], str):
         meta["flag"] = (meta["flag"],)
     return field(default=default, metadata={"setting": Setting(help=help, **meta)})
-
-
-_FLAGS: dict[str, str] = {}  # field name → how messages name it, filled by ``register``
-
-
-def register(cls: type) -> type:
-    """Class decorator: remember how each setting of ``cls`` is named in messages."""
-    for name, meta in settings_of(cls).items():
-        _FLAGS[name] = meta.long_flag or f"setting {toml_key(name, meta)!r}"
-    return cls
-
-
-def flag_of(name: str) -> str:
-    """The flag (``--every``) or, for a config-file-only setting, the key that names ``name``."""
-    return _FLAGS.get(name, name)
 
 
 def settings_of(cls: type) -> dict[str, Setting]:
@@ -121,26 +106,27 @@ def check_value(name: str, meta: Setting, kind: type, optional: bool, value: Any
     if value is None:
         if optional:
             return
-        raise SettingError(name, "must be given")
+        raise SettingError(name, meta, "must be given")
     if kind is bool:
         if not isinstance(value, bool):
-            raise SettingError(name, f"must be true or false, got {value!r}")
+            raise SettingError(name, meta, f"must be true or false, got {value!r}")
         return
     if kind in (int, float):
         if isinstance(value, bool) or not isinstance(value, int if kind is int else int | float):
-            raise SettingError(name, f"must be {'an integer' if kind is int else 'a number'}, got {value!r}")
+            what = "an integer" if kind is int else "a number"
+            raise SettingError(name, meta, f"must be {what}, got {value!r}")
         if not math.isfinite(value):
-            raise SettingError(name, f"must be a finite number, got {value}")
+            raise SettingError(name, meta, f"must be a finite number, got {value}")
     elif kind is str and not isinstance(value, str):
-        raise SettingError(name, f"must be a string, got {value!r}")
+        raise SettingError(name, meta, f"must be a string, got {value!r}")
     elif kind is Path and not isinstance(value, Path):
-        raise SettingError(name, f"must be a path, got {value!r}")
+        raise SettingError(name, meta, f"must be a path, got {value!r}")
     elif kind is tuple and not isinstance(value, tuple):
-        raise SettingError(name, f"must be a list of names, got {value!r}")
+        raise SettingError(name, meta, f"must be a list of names, got {value!r}")
     if meta.choices is not None and value not in meta.choices:
-        raise SettingError(name, f"must be one of {', '.join(meta.choices)}, not {value!r}")
+        raise SettingError(name, meta, f"must be one of {', '.join(meta.choices)}, not {value!r}")
     if meta.minimum is not None and value < meta.minimum:
-        raise SettingError(name, f"must be at least {meta.minimum:g}, got {value}")
+        raise SettingError(name, meta, f"must be at least {meta.minimum:g}, got {value}")
     if meta.bounds is not None and not meta.bounds[0] <= value <= meta.bounds[1]:
         low, high = meta.bounds
-        raise SettingError(name, f"is in {meta.unit or 'units'} ({low:g} to {high:g}), got {value}")
+        raise SettingError(name, meta, f"is in {meta.unit or 'units'} ({low:g} to {high:g}), got {value}")

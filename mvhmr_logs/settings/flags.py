@@ -63,7 +63,6 @@ def with_setting_flags(cls: type, after: str) -> Callable[[Callable[..., Any]], 
     return decorate
 
 
-
 def help_text(help: str, default: Any) -> str:
     """``help`` with the setting's default (a setting whose default is None says its own)."""
     if default is None:

@@ -17,7 +17,7 @@ from typing import Any
 
 from mvhmr_logs.config import COMPONENTS, PRESETS, TTAConfig, resolve_tta
 from mvhmr_logs.errors import ConfigError
-from mvhmr_logs.settings.fields import check_value, coerce, register, setting, settings_of, value_type
+from mvhmr_logs.settings.fields import check_value, coerce, setting, settings_of, value_type
 
 MODES = ("auto", "calibrated", "calibration-free", "self-calibrated")
 RRD_IMAGES = ("none", "thumb", "full")
@@ -25,7 +25,6 @@ EXECUTORS = ("processes", "ray")
 DEVICES_HELP = "auto (CUDA when available) | cpu | cuda (or cuda:N)."
 
 
-@register
 @dataclass(frozen=True)
 class ProcessOptions:
     """Everything ``mvhmr-logs process`` can be told. Paths are as given; times in seconds from the
