@@ -34,8 +34,9 @@ RANK = {room: rank for rank, rooms in enumerate(ORDER) for room in rooms}
 SHARED = {"ingest", "types", "errors", "config"}
 # Not named in DESIGN.md: the package's own __init__ (its version), safe_pickle (the one pickle
 # allow-list, used by body/ and backbones/ to read model files) and registry (the name → plug-in lookup
-# of detect/, backbones/ and body/). Treated as shared.
-UNNAMED_SHARED = {"__init__", "safe_pickle", "registry"}
+# of detect/, backbones/ and body/), and settings (ProcessOptions, which DESIGN.md places in config.py:
+# a package beside it so that config.py stays under 500 lines). Treated as shared.
+UNNAMED_SHARED = {"__init__", "safe_pickle", "registry", "settings"}
 
 # Imports against the order that exist today, each with the file that holds it and why it is allowed
 # for now. The test fails when an entry is no longer needed, so whoever removes the import deletes it.
