@@ -8,7 +8,7 @@ import torch
 from mvhmr_logs.geometry.rotations import axis_angle_to_rotmat, rotmat_to_sixd, sixd_to_rotmat
 from mvhmr_logs.tta.init import averaged_6d, init_virtual, weighted_6d
 from mvhmr_logs.tta.losses import orient_dist, pairwise_term, pose_dist, shape_dist, smooth_norm
-from mvhmr_logs.tta.optimise import clip_per_frame, warmup_factor
+from mvhmr_logs.tta.schedule import clip_per_frame, warmup_factor
 from mvhmr_logs.tta.translation import rays_from_pixels, solve_translation
 
 

@@ -13,8 +13,8 @@ so the per-step losses project with a plain pinhole.
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field, fields, replace
 
 import numpy as np
 import torch
@@ -84,43 +84,26 @@ class TTABatch:
     def num_views(self) -> int:
         return int(self.view_mask.shape[1])
 
+    def map_tensors(self, fn: Callable[[torch.Tensor], torch.Tensor]) -> TTABatch:
+        """A copy with ``fn`` applied to every tensor (fields, state entries, keypoint groups)."""
+        changes: dict[str, object] = {
+            f.name: fn(getattr(self, f.name))
+            for f in fields(self)
+            if isinstance(getattr(self, f.name), torch.Tensor)
+        }
+        changes["state"] = {k: fn(v) for k, v in self.state.items()}
+        changes["groups"] = [replace(g, uv=fn(g.uv), conf=fn(g.conf)) for g in self.groups]
+        return replace(self, **changes)
+
     def to(self, device: torch.device | str) -> TTABatch:
         """A copy with every tensor on ``device``."""
-        mv = lambda x: x.to(device)  # noqa: E731
-        return TTABatch(
-            frame_indices=mv(self.frame_indices),
-            view_names=self.view_names,
-            view_mask=mv(self.view_mask),
-            K_cam=mv(self.K_cam),
-            K_view=mv(self.K_view),
-            R_world_to_cam=mv(self.R_world_to_cam),
-            t_world_to_cam=mv(self.t_world_to_cam),
-            has_extrinsics=mv(self.has_extrinsics),
-            image_size=mv(self.image_size),
-            kp_scale=mv(self.kp_scale),
-            state={k: mv(v) for k, v in self.state.items()},
-            groups=[KeypointGroup(g.layout, g.term, mv(g.uv), mv(g.conf)) for g in self.groups],
-        )
+        return self.map_tensors(lambda x: x.to(device))
 
     def select(self, frames: Sequence[int] | slice) -> TTABatch:
         """The sub-batch of the given frame positions (same view slots)."""
         idx = torch.arange(self.num_frames)[frames] if isinstance(frames, slice) else torch.as_tensor(frames)
         idx = idx.to(self.view_mask.device)
-        sel = lambda x: x.index_select(0, idx)  # noqa: E731
-        return TTABatch(
-            frame_indices=sel(self.frame_indices),
-            view_names=self.view_names,
-            view_mask=sel(self.view_mask),
-            K_cam=sel(self.K_cam),
-            K_view=sel(self.K_view),
-            R_world_to_cam=sel(self.R_world_to_cam),
-            t_world_to_cam=sel(self.t_world_to_cam),
-            has_extrinsics=sel(self.has_extrinsics),
-            image_size=sel(self.image_size),
-            kp_scale=sel(self.kp_scale),
-            state={k: sel(v) for k, v in self.state.items()},
-            groups=[KeypointGroup(g.layout, g.term, sel(g.uv), sel(g.conf)) for g in self.groups],
-        )
+        return self.map_tensors(lambda x: x.index_select(0, idx))
 
     def drop_views(self, names: Sequence[str]) -> TTABatch:
         """The same batch with the named view slots masked out (the "views used" ablation)."""
@@ -182,6 +165,11 @@ def undistort_observations(uv: np.ndarray, camera: CameraModel) -> np.ndarray:
     return out.numpy()
 
 
+# One view of one frame as build_batch collects it: its camera, the estimate, the detection's
+# (layout, (K, 3) undistorted x, y, confidence) or None, and its box (x0, y0, x1, y1) px or None.
+_View = tuple[CameraModel, ViewEstimate, tuple[str, np.ndarray] | None, np.ndarray | None]
+
+
 def build_batch(
     frames: Sequence[FrameInput],
     body_model: BodyModel,
@@ -199,116 +187,143 @@ def build_batch(
     """
     if not frames:
         raise InputError("TTA batch: no frames given")
-    per_frame: list[dict[str, tuple[CameraModel, ViewEstimate, np.ndarray | None, np.ndarray | None]]] = []
     layouts: dict[str, list[tuple[str, int, int]]] = {}
-    for cameras, detections, estimates in frames:
-        views: dict[str, tuple] = {}
-        for est in estimates:
-            if est.person_id != person_id:
-                continue
-            cam = cameras.get(est.camera)
-            if cam is None:
-                raise InputError(
-                    f"frame {detections.frame_index}: estimate for unknown camera {est.camera!r}"
-                )
-            persons = detections.per_camera.get(est.camera, ())
-            det = persons[person_id] if len(persons) > person_id else None
-            kps = bbox = None
-            if det is not None:
-                if det.layout not in layouts:
-                    layouts[det.layout] = _split_layout(det.layout, body_model)
-                uv = undistort_observations(np.asarray(det.keypoints)[:, :2], cam)
-                kps = (det.layout, np.concatenate([uv, np.asarray(det.keypoints)[:, 2:3]], axis=1))
-                bbox = np.asarray(det.bbox_xyxy, dtype=np.float64)
-            views[est.camera] = (cam, est, kps, bbox)
-        if not views:
-            raise InputError(f"frame {detections.frame_index}: no view has an estimate of person {person_id}")
-        per_frame.append(views)
-
+    per_frame = [_frame_views(frame, body_model, person_id, layouts) for frame in frames]
     names = tuple(view_names) if view_names is not None else tuple(sorted({n for v in per_frame for n in v}))
-    F, V = len(frames), len(names)
-    view_mask = torch.zeros(F, V, dtype=torch.bool)
-    K_cam = torch.eye(3).repeat(F, V, 1, 1)
-    K_view = torch.eye(3).repeat(F, V, 1, 1)
-    R = torch.eye(3).repeat(F, V, 1, 1)
-    t = torch.zeros(F, V, 3)
-    has_ext = torch.zeros(F, V, dtype=torch.bool)
-    image_size = torch.ones(F, V, 2)
-    kp_scale = torch.ones(F, V)
-    group_sizes: dict[str, int] = {}
-    uv_list: dict[str, torch.Tensor] = {}
-    conf_list: dict[str, torch.Tensor] = {}
-    states: dict[str, list[list[torch.Tensor]]] = {}
-
+    slots = _Slots(len(frames), names, layouts)
     for f, views in enumerate(per_frame):
-        present = [n for n in names if n in views]
+        slots.fill_frame(f, views, frames[f][1].frame_index)
+    frame_indices = torch.tensor([int(fr[1].frame_index) for fr in frames], dtype=torch.int64)
+    return slots.batch(frame_indices).to(device)
+
+
+def _frame_views(
+    frame: FrameInput, body_model: BodyModel, person_id: int, layouts: dict[str, list[tuple[str, int, int]]]
+) -> dict[str, _View]:
+    """The views of one frame that have an estimate of ``person_id``, by camera name; adds each new
+    detection layout's split (``_split_layout``) to ``layouts``."""
+    cameras, detections, estimates = frame
+    views: dict[str, _View] = {}
+    for est in estimates:
+        if est.person_id != person_id:
+            continue
+        cam = cameras.get(est.camera)
+        if cam is None:
+            raise InputError(f"frame {detections.frame_index}: estimate for unknown camera {est.camera!r}")
+        persons = detections.per_camera.get(est.camera, ())
+        det = persons[person_id] if len(persons) > person_id else None
+        kps = bbox = None
+        if det is not None:
+            if det.layout not in layouts:
+                layouts[det.layout] = _split_layout(det.layout, body_model)
+            uv = undistort_observations(np.asarray(det.keypoints)[:, :2], cam)
+            kps = (det.layout, np.concatenate([uv, np.asarray(det.keypoints)[:, 2:3]], axis=1))
+            bbox = np.asarray(det.bbox_xyxy, dtype=np.float64)
+        views[est.camera] = (cam, est, kps, bbox)
+    if not views:
+        raise InputError(f"frame {detections.frame_index}: no view has an estimate of person {person_id}")
+    return views
+
+
+class _Slots:
+    """The batch's tensors ``[F, V, ...]`` being filled one frame at a time (``fill_frame``)."""
+
+    def __init__(self, F: int, names: tuple[str, ...], layouts: dict[str, list[tuple[str, int, int]]]):
+        V = len(names)
+        self.F, self.names, self.layouts = F, names, layouts
+        self.view_mask = torch.zeros(F, V, dtype=torch.bool)
+        self.K_cam = torch.eye(3).repeat(F, V, 1, 1)
+        self.K_view = torch.eye(3).repeat(F, V, 1, 1)
+        self.R = torch.eye(3).repeat(F, V, 1, 1)
+        self.t = torch.zeros(F, V, 3)
+        self.has_ext = torch.zeros(F, V, dtype=torch.bool)
+        self.image_size = torch.ones(F, V, 2)
+        self.kp_scale = torch.ones(F, V)
+        self.group_sizes: dict[str, int] = {}
+        self.uv: dict[str, torch.Tensor] = {}
+        self.conf: dict[str, torch.Tensor] = {}
+        self.states: dict[str, list[list[torch.Tensor]]] = {}
+
+    def fill_frame(self, f: int, views: Mapping[str, _View], frame_index: int) -> None:
+        """Frame ``f``'s slots: a missing view's state is a copy of the first present view's."""
+        present = [n for n in self.names if n in views]
         if not present:
-            raise InputError(f"frame {frames[f][1].frame_index}: none of the views {names} is present")
-        for v, name in enumerate(names):
-            src = name if name in views else present[0]
-            cam, est, kps, bbox = views[src]
+            raise InputError(f"frame {frame_index}: none of the views {self.names} is present")
+        for v, name in enumerate(self.names):
+            cam, est, kps, bbox = views[name if name in views else present[0]]
             state = {
                 k: torch.as_tensor(np.asarray(x) if not isinstance(x, torch.Tensor) else x)
                 for k, x in est.state.items()
             }
             for k, x in state.items():
-                states.setdefault(k, [[] for _ in range(F)])[f].append(x.detach().to(torch.float32))
+                self.states.setdefault(k, [[] for _ in range(self.F)])[f].append(x.detach().to(torch.float32))
             if name not in views:
                 continue
-            view_mask[f, v] = True
-            K_cam[f, v] = torch.as_tensor(cam.K, dtype=torch.float32)
-            K_view[f, v] = torch.as_tensor(est.K, dtype=torch.float32)
-            if cam.has_extrinsics:
-                R[f, v] = torch.as_tensor(cam.R_world_to_cam, dtype=torch.float32)
-                t[f, v] = torch.as_tensor(cam.t_world_to_cam, dtype=torch.float32).reshape(3)
-                has_ext[f, v] = True
-            image_size[f, v] = torch.tensor([float(cam.width), float(cam.height)])
-            if bbox is not None:
-                kp_scale[f, v] = float(max(bbox[2] - bbox[0], bbox[3] - bbox[1], 1.0))
-            if kps is None:
-                continue
-            det_layout, arr = kps
-            for body_layout, a, b in layouts[det_layout]:
-                part = arr[a:] if b < 0 else arr[a:b]
-                if body_layout not in uv_list:
-                    group_sizes[body_layout] = part.shape[0]
-                    uv_list[body_layout] = torch.zeros(F, V, part.shape[0], 2)
-                    conf_list[body_layout] = torch.zeros(F, V, part.shape[0])
-                if part.shape[0] != group_sizes[body_layout]:
-                    raise InputError(
-                        f"frame {frames[f][1].frame_index} camera {name!r}: layout {body_layout!r} has "
-                        f"{part.shape[0]} keypoints, expected {group_sizes[body_layout]}"
-                    )
-                uv_list[body_layout][f, v] = torch.as_tensor(part[:, :2], dtype=torch.float32)
-                conf_list[body_layout][f, v] = torch.as_tensor(np.nan_to_num(part[:, 2]), dtype=torch.float32)
+            self._fill_view(f, v, cam, est, bbox)
+            if kps is not None:
+                self._fill_keypoints(f, v, kps, f"frame {frame_index} camera {name!r}")
 
-    stacked: dict[str, torch.Tensor] = {}
-    for k, rows in states.items():
-        try:
-            stacked[k] = torch.stack([torch.stack(r) for r in rows])
-        except RuntimeError as exc:
-            raise InputError(f"TTA batch: backbone state {k!r} differs in shape across views/frames") from exc
-    groups = [
-        KeypointGroup(
-            layout=name,
-            term="ana" if name.startswith(ANATOMICAL_PREFIX) else "kp",
-            uv=uv_list[name],
-            conf=conf_list[name],
+    def _fill_view(
+        self, f: int, v: int, cam: CameraModel, est: ViewEstimate, bbox: np.ndarray | None
+    ) -> None:
+        self.view_mask[f, v] = True
+        self.K_cam[f, v] = torch.as_tensor(cam.K, dtype=torch.float32)
+        self.K_view[f, v] = torch.as_tensor(est.K, dtype=torch.float32)
+        if cam.has_extrinsics:
+            self.R[f, v] = torch.as_tensor(cam.R_world_to_cam, dtype=torch.float32)
+            self.t[f, v] = torch.as_tensor(cam.t_world_to_cam, dtype=torch.float32).reshape(3)
+            self.has_ext[f, v] = True
+        self.image_size[f, v] = torch.tensor([float(cam.width), float(cam.height)])
+        if bbox is not None:
+            self.kp_scale[f, v] = float(max(bbox[2] - bbox[0], bbox[3] - bbox[1], 1.0))
+
+    def _fill_keypoints(self, f: int, v: int, kps: tuple[str, np.ndarray], where: str) -> None:
+        """One view's keypoints split into the body model's layouts (``_split_layout``)."""
+        det_layout, arr = kps
+        for body_layout, a, b in self.layouts[det_layout]:
+            part = arr[a:] if b < 0 else arr[a:b]
+            if body_layout not in self.uv:
+                self.group_sizes[body_layout] = part.shape[0]
+                self.uv[body_layout] = torch.zeros(self.F, len(self.names), part.shape[0], 2)
+                self.conf[body_layout] = torch.zeros(self.F, len(self.names), part.shape[0])
+            if part.shape[0] != self.group_sizes[body_layout]:
+                raise InputError(
+                    f"{where}: layout {body_layout!r} has "
+                    f"{part.shape[0]} keypoints, expected {self.group_sizes[body_layout]}"
+                )
+            self.uv[body_layout][f, v] = torch.as_tensor(part[:, :2], dtype=torch.float32)
+            self.conf[body_layout][f, v] = torch.as_tensor(np.nan_to_num(part[:, 2]), dtype=torch.float32)
+
+    def batch(self, frame_indices: torch.Tensor) -> TTABatch:
+        """The filled slots as a ``TTABatch`` (states stacked ``[F, V, ...]``, one group per layout)."""
+        stacked: dict[str, torch.Tensor] = {}
+        for k, rows in self.states.items():
+            try:
+                stacked[k] = torch.stack([torch.stack(r) for r in rows])
+            except RuntimeError as exc:
+                raise InputError(
+                    f"TTA batch: backbone state {k!r} differs in shape across views/frames"
+                ) from exc
+        groups = [
+            KeypointGroup(
+                layout=name,
+                term="ana" if name.startswith(ANATOMICAL_PREFIX) else "kp",
+                uv=self.uv[name],
+                conf=self.conf[name],
+            )
+            for name in self.uv
+        ]
+        return TTABatch(
+            frame_indices=frame_indices,
+            view_names=self.names,
+            view_mask=self.view_mask,
+            K_cam=self.K_cam,
+            K_view=self.K_view,
+            R_world_to_cam=self.R,
+            t_world_to_cam=self.t,
+            has_extrinsics=self.has_ext,
+            image_size=self.image_size,
+            kp_scale=self.kp_scale,
+            state=stacked,
+            groups=groups,
         )
-        for name in uv_list
-    ]
-    batch = TTABatch(
-        frame_indices=torch.tensor([int(fr[1].frame_index) for fr in frames], dtype=torch.int64),
-        view_names=names,
-        view_mask=view_mask,
-        K_cam=K_cam,
-        K_view=K_view,
-        R_world_to_cam=R,
-        t_world_to_cam=t,
-        has_extrinsics=has_ext,
-        image_size=image_size,
-        kp_scale=kp_scale,
-        state=stacked,
-        groups=groups,
-    )
-    return batch.to(device)

@@ -34,7 +34,7 @@ view and are built from detached per-view quantities, so their gradient
 reaches only the virtual view. Our calibrated ``virtual_2d`` term is the 2D
 reprojection above for the virtual body placed in the world, summed over every
 camera with extrinsics, each camera's pixels scaled to the distance they mean at
-the subject (``_Problem.scale_world_terms`` in ``optimise.py``).
+the subject (``TTAProblem.scale_world_terms`` in ``problem.py``).
 """
 
 from __future__ import annotations
