@@ -112,12 +112,14 @@ def _write_chunks(writer: RrdWriter, chunks: range, rng: np.random.Generator) ->
 
 
 def test_run_rrd_is_merged_on_a_geometric_schedule_and_holds_every_chunk(tmp_path, monkeypatch) -> None:
-    import mvhmr_logs.export.rrd as rrd_module
+    import mvhmr_logs.export.rrd_parts as rrd_module
 
     calls: list[int] = []
-    merge_files = RrdWriter._merge_files
+    merge_files = rrd_module.RrdParts._merge_files
     monkeypatch.setattr(
-        RrdWriter, "_merge_files", lambda self, files: (calls.append(len(files)), merge_files(self, files))
+        rrd_module.RrdParts,
+        "_merge_files",
+        lambda self, files: (calls.append(len(files)), merge_files(self, files)),
     )
     cams = {"cam01": _camera("cam01", 0.0)}
     writer = RrdWriter(
@@ -136,7 +138,7 @@ def test_run_rrd_is_merged_on_a_geometric_schedule_and_holds_every_chunk(tmp_pat
 
 
 def test_a_resumed_writer_rebuilds_run_rrd_from_the_parts_without_duplicates(tmp_path, monkeypatch) -> None:
-    import mvhmr_logs.export.rrd as rrd_module
+    import mvhmr_logs.export.rrd_parts as rrd_module
 
     monkeypatch.setattr(rrd_module, "MERGE_BATCH", 3)  # the rebuild takes several merge calls
     cams = {"cam01": _camera("cam01", 0.0)}
