@@ -1,7 +1,7 @@
 """Small tracks.parquet fixtures for the exporters: bodies posed by the real body model, as TTA writes them.
 
 Each person sways and turns in a z-up world (60 fps stamps); ``joints3d`` is the model's coco17
-keypoints then its skeleton joints (root first), as ``tta/optimise.py`` names them. ``gap`` drops
+keypoints then its skeleton joints (root first), as ``tta/fused.py`` names them. ``gap`` drops
 frames from person 0's track (a gap export must fill); ``people=2`` adds a second person, who
 starts later, beside the first.
 """

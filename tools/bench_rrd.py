@@ -43,18 +43,21 @@ class _TimedWriter(RrdWriter):
         super().__init__(*args, **kwargs)
         self.rebuild = rebuild
         self.merge_s: list[float] = []  # per chunk
+        merge_files = self.parts._merge_files
+
+        def timed_merge_files(files) -> None:
+            t = time.perf_counter()
+            merge_files(files)
+            self._chunk_merge_s = getattr(self, "_chunk_merge_s", 0.0) + time.perf_counter() - t
+
+        self.parts._merge_files = timed_merge_files
 
     def end_chunk(self) -> None:
         if self.rebuild:
-            self._merged_count = None
+            self.parts._merged_count = None
         self._chunk_merge_s = 0.0
         super().end_chunk()
         self.merge_s.append(self._chunk_merge_s)
-
-    def _merge_files(self, files) -> None:
-        t = time.perf_counter()
-        super()._merge_files(files)
-        self._chunk_merge_s = getattr(self, "_chunk_merge_s", 0.0) + time.perf_counter() - t
 
 
 def _run(out: Path, chunks: int, per_chunk: int, cameras: dict, rebuild: bool) -> tuple[list[float], float]:

@@ -8,6 +8,8 @@ frame (for the per-view errors) and keep the reference view's (``reference_views
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import torch
 
 from mvhmr_logs.body.base import BodyModel
@@ -19,6 +21,17 @@ from mvhmr_logs.tta.problem import TTAProblem
 from mvhmr_logs.tta.translation import rays_from_pixels, solve_translation
 
 OUTPUT_LAYOUT = "coco17"
+
+
+class _Placed(NamedTuple):
+    """The fused body at zero translation against the observations: its points ``P`` ``[F, K, 3]``
+    (every group's, ``TTAProblem.observations``), their observations ``uv`` ``[F, V, K, 2]`` px and
+    weights ``w`` ``[F, V, K]``, its root joint ``root0`` ``[F, 3]``."""
+
+    P: torch.Tensor
+    uv: torch.Tensor
+    w: torch.Tensor
+    root0: torch.Tensor
 
 
 def reference_views(batch: TTABatch, reference_camera: str | None) -> torch.Tensor:
@@ -72,11 +85,12 @@ def fuse(
     placed = body(orient, pose, shape, zero, rotation="rotmat", layouts=layouts, vertex_ids=())
     root0 = placed.joints[:, 0]
 
-    uv, w, P = prob.observations(dict(placed.keypoints))  # [F, V, K, 2], [F, V, K], [F, K, 3]
+    uv, w, P = prob.observations(dict(placed.keypoints))
+    at_zero = _Placed(P, uv, w, root0)
     if prob.calibrated:
-        transl, solved, err = _place_in_world(prob, qT, P, uv, w, root0, root)
+        transl, solved, err = _place_in_world(prob, qT, at_zero, root)
     else:
-        transl, solved, err = _place_in_reference_view(prob, qT, P, uv, w, root0, orient_views, orient, ref)
+        transl, solved, err = _place_in_reference_view(prob, qT, at_zero, orient_views, orient, ref)
     final = body(orient, pose, shape, transl, rotation="rotmat", layouts=(OUTPUT_LAYOUT,), vertex_ids=None)
     joints3d = torch.cat([final.keypoints[OUTPUT_LAYOUT], final.joints], dim=1)
     return {
@@ -94,18 +108,12 @@ def fuse(
 
 
 def _place_in_world(
-    prob: TTAProblem,
-    qT: BodyQuantities,
-    P: torch.Tensor,
-    uv: torch.Tensor,
-    w: torch.Tensor,
-    root0: torch.Tensor,
-    root: torch.Tensor | None,
+    prob: TTAProblem, qT: BodyQuantities, at_zero: _Placed, root: torch.Tensor | None
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Calibrated: the world translation ``[F, 3]`` of the body whose points at zero translation are
-    ``P`` ``[F, K, 3]`` (root joint ``root0``), whether it was solved ``[F]``, and the calibrated
-    views' pixel errors ``[F, V]``."""
+    """Calibrated: the world translation ``[F, 3]`` of the body ``at_zero``, whether it was solved
+    ``[F]``, and the calibrated views' pixel errors ``[F, V]``."""
     batch = prob.batch
+    P, uv, w, root0 = at_zero
     R, tc, Kc = batch.R_world_to_cam, batch.t_world_to_cam, batch.K_cam
     prior_root = prob.world_roots(qT) if root is None else root
     transl, solved = prob.world_translation(P, uv, w, prior_root - root0)
@@ -118,17 +126,16 @@ def _place_in_world(
 def _place_in_reference_view(
     prob: TTAProblem,
     qT: BodyQuantities,
-    P: torch.Tensor,
-    uv: torch.Tensor,
-    w: torch.Tensor,
-    root0: torch.Tensor,
+    at_zero: _Placed,
     orient_views: torch.Tensor,
     orient: torch.Tensor,
     ref: torch.Tensor,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Calibration-free: the fused body's position solved in every view's own frame (for the per-view
-    errors ``[F, V]``), the reference view's ``ref`` ``[F]`` kept as the translation ``[F, 3]``."""
+    """Calibration-free: the fused body ``at_zero`` (in the reference view's orientation ``orient``)
+    solved in every view's own frame (``orient_views``; for the per-view errors ``[F, V]``), the
+    reference view's ``ref`` ``[F]`` kept as the translation ``[F, 3]``."""
     batch = prob.batch
+    P, uv, w, root0 = at_zero
     F, V, Kn = batch.num_frames, batch.num_views, P.shape[1]
     ar = torch.arange(F, device=P.device)
     Kv = batch.K_view
