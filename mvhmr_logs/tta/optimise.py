@@ -31,14 +31,14 @@ from mvhmr_logs.body.base import BodyModel
 from mvhmr_logs.config import TTAConfig
 from mvhmr_logs.errors import ConfigError, InputError
 from mvhmr_logs.tta.batch import TTABatch
-from mvhmr_logs.tta.fused import fuse
+from mvhmr_logs.tta.fused import OUTPUT_LAYOUT, fuse
 from mvhmr_logs.tta.init import INIT_STRATEGIES, VirtualInit, init_virtual
 from mvhmr_logs.tta.losses import GRAPHS, TERM_NAMES, VIEW_TERMS, VIRTUAL_TERMS, BodyQuantities
 from mvhmr_logs.tta.output import TTAResult
 from mvhmr_logs.tta.problem import TTAProblem
 from mvhmr_logs.tta.schedule import clip_per_frame, clipped_step, warmup_factor
 
-__all__ = ["MODES", "VIRTUAL_COMPONENTS", "clip_per_frame", "run_tta", "warmup_factor"]
+__all__ = ["MODES", "OUTPUT_LAYOUT", "VIRTUAL_COMPONENTS", "clip_per_frame", "run_tta", "warmup_factor"]
 
 MODES = ("calibrated", "calibration-free")
 VIRTUAL_COMPONENTS = ("pose", "pose+orient", "pose+orient+shape")
