@@ -75,8 +75,12 @@ def models_fetch(
 # -- process (pipeline) -----------------------------------------------------------------------------
 @app.command("process")
 def process_cmd(
-    recording: str = typer.Argument(..., help="The multi-camera MCAP file."),
-    out: str = typer.Option(None, "-o", "--out", help="Output folder (default: <capture stem>.mvhmr/)."),
+    recordings: list[str] = typer.Argument(
+        ..., help="The multi-camera MCAP file; several, or a folder (every *.mcap below it): a batch."
+    ),
+    out: str = typer.Option(
+        None, "-o", "--out", help="Output folder (default: <capture stem>.mvhmr/; a batch: its root)."
+    ),
     config: str = typer.Option(None, "--config", help="TOML file with any of these settings (flags win)."),
     mode: str = typer.Option(
         None,
@@ -129,6 +133,8 @@ def process_cmd(
     export: str = typer.Option(None, "--export", help="Also write these formats at the end (export --to)."),
 ) -> None:
     """Recording → tracks.parquet (body tracks), traces.parquet, run.rrd (Rerun) and run.json."""
+    from pathlib import Path
+
     from mvhmr_logs.export.options import load_options
     from mvhmr_logs.pipeline import RichProgress, process
 
@@ -148,7 +154,13 @@ def process_cmd(
              "overwrite": overwrite, "quiet": quiet, "workers": workers, "executor": executor,
              "ray_address": ray_address, "worker_threads": worker_threads,
              "component": component, "preset": preset}
-    options = load_options(recording, flags, config)
+    if len(recordings) > 1 or Path(recordings[0]).is_dir():  # a batch (distributed/batch.py)
+        from mvhmr_logs.distributed.batch import exporting, run_batch
+
+        report = run_batch(recordings, flags, process, config, exporting(formats) if export else None)
+        typer.echo(report.summary(), err=True)
+        raise typer.Exit(2 if report.count("failed") else 0)
+    options = load_options(recordings[0], flags, config)
     progress = RichProgress(quiet=options.quiet)
     result = process(options, progress=progress)
     if not options.quiet:

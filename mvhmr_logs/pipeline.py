@@ -685,14 +685,17 @@ def _planned_chunks(
 
 
 def _build_stages(
-    options: ProcessOptions, cameras: dict[str, CameraModel], device: str, mode: str
+    options: ProcessOptions, cameras: dict[str, CameraModel], device: str, mode: str, models: Mapping | None
 ) -> Pipeline:
     from mvhmr_logs.backbones.factory import make_backbone
     from mvhmr_logs.body import load_body_model
     from mvhmr_logs.detect import make_detector
 
-    body = load_body_model(options.body_model, smpl_model_path=options.smpl_model, device=device)
-    detector = make_detector(
+    models = models or {}  # built by the caller for these options (a batch loads them once)
+    body = models.get("body") or load_body_model(
+        options.body_model, smpl_model_path=options.smpl_model, device=device
+    )
+    detector = models.get("detector") or make_detector(
         options.detector,
         models_dir=options.models_dir,
         weights=options.detector_weights,
@@ -729,7 +732,7 @@ class _Run:
         return self.options.output_dir
 
 
-def _open_run(options: ProcessOptions, owner: bool) -> _Run:
+def _open_run(options: ProcessOptions, owner: bool, models: Mapping | None = None) -> _Run:
     ingest = IngestOptions(
         cameras=list(options.cameras) if options.cameras else None,
         start_s=options.start_s,
@@ -758,7 +761,7 @@ def _open_run(options: ProcessOptions, owner: bool) -> _Run:
             n: dataclasses.replace(c, R_world_to_cam=None, t_world_to_cam=None) for n, c in cameras.items()
         }
     stages = _build_stages(
-        options, cameras, device, "calibration-free" if mode == "self-calibrated" else mode
+        options, cameras, device, "calibration-free" if mode == "self-calibrated" else mode, models
     )
     body = stages.body_model
     source = {
@@ -887,21 +890,22 @@ def _clear_outputs(out: Path) -> None:
         (out / name).unlink(missing_ok=True)
 
 
-def process(options: ProcessOptions, progress: Any = None) -> ProcessResult:
+def process(options: ProcessOptions, progress: Any = None, models: Mapping | None = None) -> ProcessResult:
     """Run the whole pipeline on ``options.input`` into ``options.output_dir``.
 
     ``progress``: an object with ``start(total)``, ``advance(n, info)``, ``message(text)``,
     ``stop()`` (the CLI's rich bar), or None. With ``options.workers`` > 1 the chunks are shared
     among that many worker processes (``distributed/``); this process plans, calibrates, merges.
     Worker processes are spawned, so a script that calls this must guard its entry point with
-    ``if __name__ == "__main__":``.
+    ``if __name__ == "__main__":``. ``models``: ``"body"`` and ``"detector"`` already built for these
+    options, fresh (a batch's, ``distributed/batch.py``), used instead of loading them (not by workers).
     """
     t0 = time.perf_counter()
     if not Path(options.input).is_file():
         raise InputError(f"{options.input}: no such recording")
     prepare_output_dir(options.output_dir)  # a file there, or a read-only folder: one line
     with _output_lock(options.output_dir):
-        return _process_locked(options, progress, t0)
+        return _process_locked(options, progress, t0, models)
 
 
 @contextmanager
@@ -917,7 +921,9 @@ def _output_lock(out: Path) -> Iterator[None]:
         yield
 
 
-def _process_locked(options: ProcessOptions, progress: Any, t0: float) -> ProcessResult:
+def _process_locked(
+    options: ProcessOptions, progress: Any, t0: float, models: Mapping | None
+) -> ProcessResult:
     out, config = options.output_dir, options.config()
     run_json = out / "run.json"
     say = progress.message if progress is not None else (lambda text: None)
@@ -934,7 +940,7 @@ def _process_locked(options: ProcessOptions, progress: Any, t0: float) -> Proces
             say(f"{out}: already complete ({previous['rows']} rows); --overwrite to run again")
             return ProcessResult(out, previous, None)
 
-    run = _open_run(options, owner=True)
+    run = _open_run(options, owner=True, models=models)
     tracks, rec = run.tracks, run.rec
     totals = RunStats()
     finished = tracks.finished_chunks()
