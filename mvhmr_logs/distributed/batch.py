@@ -235,16 +235,9 @@ def _on_processes(
 def _on_ray(
     todo: Todo, process: Process, threads: int, lead: ProcessOptions
 ) -> Iterator[tuple[int, tuple[str, str | None]]]:
-    try:
-        import ray  # noqa: PLC0415
-    except ImportError as error:
-        raise ConfigError("--executor ray needs Ray: pip install 'mvhmr-logs[distributed]'") from error
-    if not ray.is_initialized():
-        ray.init(address=lead.ray_address, include_dashboard=False, log_to_driver=False)
-    wants_gpu = lead.device.startswith("cuda") or (
-        lead.device == "auto" and ray.cluster_resources().get("GPU", 0) > 0
-    )
-    task = ray.remote(num_cpus=threads, num_gpus=1 if wants_gpu else 0, max_retries=0)(_spread_one)
+    from mvhmr_logs.distributed.runner import ray_task
+
+    ray, task = ray_task(_spread_one, lead, threads)
     refs = {task.remote(process, o, threads): i for i, o in todo}
     pending = list(refs)
     try:

@@ -16,30 +16,15 @@ class BatchProgress:
         self._progress: Any = None
         if quiet:
             return
+        from rich import progress as bars
         from rich.console import Console
-        from rich.progress import (
-            BarColumn,
-            MofNCompleteColumn,
-            Progress,
-            TextColumn,
-            TimeElapsedColumn,
-            TimeRemainingColumn,
-        )
 
-        self._progress = Progress(
-            TextColumn("[bold]{task.description}"),
-            BarColumn(),
-            MofNCompleteColumn(),
-            TextColumn("{task.fields[rate]}"),
-            TimeElapsedColumn(),
-            TextColumn("ETA"),
-            TimeRemainingColumn(),
-            TextColumn("{task.fields[info]}"),
-            console=Console(stderr=True),
-            transient=False,
-        )
+        # the batch's row counts recordings, a recording's frame sets; its rate goes in its info
+        columns = (bars.TextColumn("[bold]{task.description}"), bars.BarColumn(), bars.MofNCompleteColumn(),
+                   bars.TimeElapsedColumn(), bars.TextColumn("{task.fields[info]}"))
+        self._progress = bars.Progress(*columns, console=Console(stderr=True))
         self._progress.start()
-        self._batch = self._progress.add_task("batch", total=files, rate="", info="")
+        self._batch = self._progress.add_task("batch", total=files, info="")
 
     def message(self, text: str) -> None:
         """A line above the bars."""
@@ -78,7 +63,7 @@ class FileProgress:
         progress = self.batch._progress
         if progress is None:
             return
-        self._task = progress.add_task(self.name, total=total, completed=done, rate="", info="")
+        self._task = progress.add_task(self.name, total=total, completed=done, info="")
         self._t0, self._done0, self._done = time.perf_counter(), done, done
 
     def advance(self, n: int, info: str = "") -> None:
@@ -87,7 +72,7 @@ class FileProgress:
             return
         self._done += n
         rate = (self._done - self._done0) / max(time.perf_counter() - self._t0, 1e-9)
-        progress.update(self._task, advance=n, rate=f"{rate:.2f} frames/s", info=info)
+        progress.update(self._task, advance=n, info=f"{rate:.2f} frames/s  {info}")
 
     def stop(self) -> None:
         progress = self.batch._progress

@@ -198,16 +198,7 @@ def _on_ray(
     threads: int,
     watcher: PartsWatcher,
 ) -> list[Any]:
-    try:
-        import ray  # noqa: PLC0415
-    except ImportError as error:
-        raise ConfigError("--executor ray needs Ray: pip install 'mvhmr-logs[distributed]'") from error
-    if not ray.is_initialized():
-        ray.init(address=options.ray_address, include_dashboard=False, log_to_driver=False)
-    wants_gpu = options.device.startswith("cuda") or (
-        options.device == "auto" and ray.cluster_resources().get("GPU", 0) > 0
-    )
-    task = ray.remote(num_cpus=threads, num_gpus=1 if wants_gpu else 0, max_retries=0)(_work)
+    ray, task = ray_task(_work, options, threads)
     refs = [task.remote(work, options, share, handed, threads) for share in shares]
     pending = list(refs)
     try:
@@ -228,3 +219,18 @@ def _on_ray(
                 cause if isinstance(cause, MvhmrError) else MvhmrError(f"a Ray worker failed: {cause}")
             )
     return results
+
+
+def ray_task(function: Callable[..., Any], options: ProcessOptions, threads: int) -> tuple[Any, Any]:
+    """Ray (joined at ``options.ray_address``, or started here) and ``function`` as its task on
+    ``threads`` CPUs, with one GPU where the run wants CUDA (``auto``: where the cluster has one)."""
+    try:
+        import ray  # noqa: PLC0415
+    except ImportError as error:
+        raise ConfigError("--executor ray needs Ray: pip install 'mvhmr-logs[distributed]'") from error
+    if not ray.is_initialized():
+        ray.init(address=options.ray_address, include_dashboard=False, log_to_driver=False)
+    wants_gpu = options.device.startswith("cuda") or (
+        options.device == "auto" and ray.cluster_resources().get("GPU", 0) > 0
+    )
+    return ray, ray.remote(num_cpus=threads, num_gpus=1 if wants_gpu else 0, max_retries=0)(function)

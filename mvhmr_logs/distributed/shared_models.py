@@ -50,17 +50,12 @@ class SharedModels:
     def _detector(self, options: ProcessOptions) -> Any:
         from mvhmr_logs.detect import make_detector
 
-        key = (options.detector, str(options.models_dir), str(options.detector_weights),
-               options.max_people, options.uses_flip_test())
+        # what pipeline._build_stages builds it from, but the recording (only the log detector's)
+        settings = {"models_dir": options.models_dir, "weights": options.detector_weights,
+                    "max_people": options.max_people, "flip_test": options.uses_flip_test()}
+        key = (options.detector, *(str(v) for v in settings.values()))
         if key not in self._detectors:
-            detector = make_detector(
-                options.detector,
-                models_dir=options.models_dir,
-                weights=options.detector_weights,
-                max_people=options.max_people,
-                recording=options.input,
-                flip_test=options.uses_flip_test(),
-            )
+            detector = make_detector(options.detector, recording=options.input, **settings)
             self._detectors[key] = (detector, copy.deepcopy(detector.state()))
             self.loads += 1
         detector, fresh = self._detectors[key]
