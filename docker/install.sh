@@ -62,4 +62,4 @@ print(f"install.sh: models verified ({', '.join(p.name for p in paths.values())}
       f"Anny: {body.num_vertices} vertices", flush=True)
 PY
 command -v rerun >/dev/null || { say "the rerun CLI is not on PATH"; exit 1; }
-say "done: $(mvhmr-logs --version), models in $models_dir, Anny cache in $anny_cache"
+say "done: mvhmr-logs $(python -c "import mvhmr_logs; print(mvhmr_logs.__version__)"), models in $models_dir, Anny cache in $anny_cache"
