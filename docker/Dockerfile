@@ -18,6 +18,7 @@ ARG EXTRAS="distributed"
 ARG TORCH_INDEX=""
 ARG PIP_FIND_LINKS=""
 COPY pyproject.toml README.md /src/
+COPY schemas /src/schemas
 COPY mvhmr_logs /src/mvhmr_logs
 COPY docker /src/docker
 RUN MVHMR_EXTRAS="$EXTRAS" TORCH_INDEX="${TORCH_INDEX}" /src/docker/install.sh cuda \
