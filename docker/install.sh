@@ -43,7 +43,9 @@ else
   "${pip[@]}" -c "$here/constraints.txt" "$spec"
 fi
 
-# The embedded models, baked in so that the container runs with no network.
+# The embedded models, baked in so that the container runs with no network. From a neutral folder:
+# a checkout in the working folder would be imported instead of what was installed.
+cd "${TMPDIR:-/tmp}"
 mkdir -p "$models_dir" "$anny_cache"
 if [ -n "${MVHMR_MODELS_FROM:-}" ]; then
   say "BlazePose files copied from $MVHMR_MODELS_FROM"

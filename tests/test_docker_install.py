@@ -51,10 +51,10 @@ def test_install_script_leaves_a_working_install(tmp_path) -> None:
     baked = sorted(p.name for p in (tmp_path / "models").iterdir())
     assert baked == sorted(m.filename for m in BLAZEPOSE_FILES)
     where = subprocess.run([bin_dir / "python", "-c", "import mvhmr_logs; print(mvhmr_logs.__file__)"],
-                           env=env, capture_output=True, text=True, check=True).stdout
+                           env=env, capture_output=True, text=True, check=True, cwd=tmp_path).stdout
     assert where.startswith(purelib), where  # the installed copy, not this checkout
     assert (bin_dir / "mvhmr-logs").is_file()
-    smoke = subprocess.run([REPO / "docker" / "smoke.sh"], capture_output=True, text=True, timeout=600,
+    smoke = subprocess.run([REPO / "docker" / "smoke.sh"], capture_output=True, text=True, timeout=600, cwd=tmp_path,
                            env={**env, "SMOKE_OUT": str(tmp_path / "demo"), "SMOKE_STEPS": "5"})
     assert smoke.returncode == 0, smoke.stderr[-3000:]
     assert "smoke: ok" in smoke.stderr and (tmp_path / "demo" / "demo.mvhmr" / "tracks.parquet").is_file()
