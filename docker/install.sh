@@ -45,6 +45,8 @@ fi
 
 # The embedded models, baked in so that the container runs with no network. From a neutral folder:
 # a checkout in the working folder would be imported instead of what was installed.
+models_dir="$(realpath -m "$models_dir")"; anny_cache="$(realpath -m "$anny_cache")"
+[ -n "${MVHMR_MODELS_FROM:-}" ] && MVHMR_MODELS_FROM="$(realpath -m "$MVHMR_MODELS_FROM")"
 cd "${TMPDIR:-/tmp}"
 mkdir -p "$models_dir" "$anny_cache"
 if [ -n "${MVHMR_MODELS_FROM:-}" ]; then

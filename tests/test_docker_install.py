@@ -54,7 +54,8 @@ def test_install_script_leaves_a_working_install(tmp_path) -> None:
                            env=env, capture_output=True, text=True, check=True, cwd=tmp_path).stdout
     assert where.startswith(purelib), where  # the installed copy, not this checkout
     assert (bin_dir / "mvhmr-logs").is_file()
-    smoke = subprocess.run([REPO / "docker" / "smoke.sh"], capture_output=True, text=True, timeout=600, cwd=tmp_path,
+    smoke = subprocess.run([REPO / "docker" / "smoke.sh"], capture_output=True, text=True, timeout=600,
+                           cwd=tmp_path,
                            env={**env, "SMOKE_OUT": str(tmp_path / "demo"), "SMOKE_STEPS": "5"})
     assert smoke.returncode == 0, smoke.stderr[-3000:]
     assert "smoke: ok" in smoke.stderr and (tmp_path / "demo" / "demo.mvhmr" / "tracks.parquet").is_file()
