@@ -7,6 +7,7 @@ print one line and exit non-zero, never a traceback.
 from __future__ import annotations
 
 import sys
+from pathlib import Path
 
 import typer
 
@@ -76,9 +77,11 @@ def models_fetch(
 
 # -- process (pipeline) -----------------------------------------------------------------------------
 @app.command("process")
-@with_setting_flags(ProcessOptions, after="recording")
+@with_setting_flags(ProcessOptions, after="recordings")
 def process_cmd(
-    recording: str = typer.Argument(..., help="The multi-camera MCAP file."),
+    recordings: list[str] = typer.Argument(
+        ..., help="The multi-camera MCAP file; several, or a folder (every *.mcap below it): a batch."
+    ),
     config: str = typer.Option(None, "--config", help="TOML file with any of these settings (flags win)."),
     export: str = typer.Option(None, "--export", help="Also write these formats at the end (export --to)."),
     flags: dict | None = None,
@@ -86,7 +89,10 @@ def process_cmd(
     """Recording → tracks.parquet (body tracks), traces.parquet, run.rrd (Rerun) and run.json."""
     from mvhmr_logs.settings import load_options
 
-    options = load_options(recording, flags or {}, config)  # bad settings fail before the models load
+    flags = flags or {}
+    batch = len(recordings) > 1 or Path(recordings[0]).is_dir()  # distributed/batch.py
+    # bad settings fail before the models load
+    options = None if batch else load_options(recordings[0], flags, config)
     if export is not None:
         from mvhmr_logs.interop import check_available, parse_formats
 
@@ -94,6 +100,12 @@ def process_cmd(
         check_available(formats)
     from mvhmr_logs.pipeline import RichProgress, process
 
+    if options is None:
+        from mvhmr_logs.distributed.batch import exporting, run_batch
+
+        report = run_batch(recordings, flags, process, config, exporting(formats) if export else None)
+        typer.echo(report.summary(), err=True)
+        raise typer.Exit(2 if report.count("failed") else 0)
     progress = RichProgress(quiet=options.quiet)
     result = process(options, progress=progress)
     if not options.quiet:
