@@ -1,7 +1,7 @@
 """``mvhmr-logs process``: stream FrameSets through detect → subject selection → backbone → TTA → export.
 
 With ``--max-people N`` > 1 (calibrated runs) up to N people are tracked under
-their own person ids (detect/people.py); each person in each frame set is one
+their own person ids (track/people.py); each person in each frame set is one
 row of the backbone's and the TTA's batch.
 
 Frame sets are processed in chunks of ``batch_frames`` (memory bounded whatever
@@ -39,7 +39,7 @@ from mvhmr_logs.export.outdir import prepare_output_dir
 from mvhmr_logs.export.parquet import TraceRows, TracksWriter, finite_rows, tracks_metadata
 from mvhmr_logs.export.rrd import APPLICATION_ID, BodyVisual, FrameVisual, RrdWriter, frame_name, thumbnail
 from mvhmr_logs.export.runinfo import RunStats, write_run_json
-from mvhmr_logs.export.stitching import ENDS_KEY, SEGMENT_KEY, person_ends
+from mvhmr_logs.track.stitching import ENDS_KEY, SEGMENT_KEY, person_ends
 from mvhmr_logs.export.views import reproject_all
 from mvhmr_logs.ingest import IngestOptions, open_recording
 from mvhmr_logs.ingest.bad_frames import decode_warnings, drop_undecodable_views
@@ -175,18 +175,18 @@ class Pipeline:
         self._selector: Any = None
         # restored on resume, taken up by the selector (one person) or the people tracker
         self._people_state: dict[str, Any] | None = None
-        # the tracking segment (export/stitching.py) this process's tracker is in; first: ids are final
+        # the tracking segment (track/stitching.py) this process's tracker is in; first: ids are final
         self.segment: dict[str, Any] = {"start": 0, "first": True}
         self._observers: dict[str, Any] = {}  # layout → ObservedJoints, made on first use
 
     def select(self, frameset: FrameSet, detections: Detections) -> dict[int, Detections]:
         """Person id → that person's detections (first in each view that sees them): subject selection
         across views and time and left/right swap fixing (the detect room's); with ``max_people`` > 1
-        every person tracked (detect/people.py), else the one subject, id 0."""
+        every person tracked (track/people.py), else the one subject, id 0."""
         if self._selector is None:
             from mvhmr_logs.body.keypoints import get_layout
-            from mvhmr_logs.detect.people import PeopleTracker
-            from mvhmr_logs.detect.selection import SubjectSelector
+            from mvhmr_logs.track.people import PeopleTracker
+            from mvhmr_logs.track.selection import SubjectSelector
 
             layout = next((p[0].layout for p in detections.per_camera.values() if p), None)
             if layout is None:
@@ -216,7 +216,7 @@ class Pipeline:
         tracking segment, so a resumed run detects and selects as an uninterrupted one), None (the chunk
         begins the run: the run's first segment), or ``FOLLOWS`` (this process fitted the chunk just
         before: nothing changes). Anything else starts a new segment, whose ids are stitched on
-        (export/stitching.py)."""
+        (track/stitching.py)."""
         if before == FOLLOWS:
             return
         if isinstance(before, ChunkRecord):
@@ -291,14 +291,14 @@ class Pipeline:
 
     def recover_rig(self, framesets: Sequence[FrameSet]) -> Any:
         """The cameras' extrinsics recovered from the person in ``framesets`` (a sample spread over
-        the run; detect/rig.py) from their detections, with the backbone's single-view bodies for
+        the run; calib/rig.py) from their detections, with the backbone's single-view bodies for
         the person's build. A second round selects the subject again with the first round's rig,
         which undoes the left/right swaps no uncalibrated view could see, and adjusts once more.
         With ``max_people`` > 1 every person in view is a correspondence: the first round pairs
-        people across cameras by epipolar geometry (detect/association.py), the second by
+        people across cameras by epipolar geometry (track/association.py), the second by
         triangulation on the first round's rig (``PeopleTracker``, each frame set on its own).
         Raises InputError when the sample cannot place a camera."""
-        from mvhmr_logs.detect.rig import recover_rig, segment_lengths
+        from mvhmr_logs.calib.rig import recover_rig, segment_lengths
 
         raw = [(fs, self.detector.detect(fs)) for fs in framesets]
         layout = next((p[0].layout for _, d in raw for p in d.per_camera.values() if p), None)
@@ -338,9 +338,9 @@ class Pipeline:
         """One (frame set, detections) per person and frame set of the sample, that person first in
         every view that has them: the subject (one person), or everyone paired across the cameras
         (``max_people`` > 1), with ``rig``'s cameras when there is one, else without extrinsics."""
-        from mvhmr_logs.detect.association import associate_people
-        from mvhmr_logs.detect.people import PeopleTracker
-        from mvhmr_logs.detect.selection import SubjectSelector
+        from mvhmr_logs.track.association import associate_people
+        from mvhmr_logs.track.people import PeopleTracker
+        from mvhmr_logs.track.selection import SubjectSelector
 
         cameras = self.cameras if rig is None else rig.apply(self.cameras)
         if self.options.max_people == 1:
@@ -810,7 +810,7 @@ def _run_chunk(
     if result is not None:
         run.tracks.set_joint_names(result.joint_names)
     fused_rows = len(rows)
-    # a later tracking segment's ids are its own until the owner stitches them (export/stitching.py),
+    # a later tracking segment's ids are its own until the owner stitches them (track/stitching.py),
     # so its bodies and loss curves reach run.rrd from the stitched tracks (_log_stitched_people)
     ids_final = run.options.max_people == 1 or run.stages.segment["first"]
     with ctimer("export"):
@@ -1148,12 +1148,12 @@ def _sample(options: ProcessOptions, ingest: IngestOptions, total: Any, n: int) 
 
 
 def _rig(run: _Run, total: Any, path: Path, resuming: bool, say: Any) -> dict[str, Any]:
-    """A self-calibrated run's camera poses (detect/rig.py), put to use everywhere the run has
+    """A self-calibrated run's camera poses (calib/rig.py), put to use everywhere the run has
     cameras: recovered from ``RIG_FRAMES`` frame sets spread over the run and saved to ``path``,
     or, when resuming (or in a worker), the ones saved there. Where they cannot be recovered, the run
     goes on calibration-free (``run.mode``), one warning says why and ``path`` records it, so that a
     resume goes on the same way. Returns what run.json reports."""
-    from mvhmr_logs.detect.rig import Rig
+    from mvhmr_logs.calib.rig import Rig
 
     t0 = time.perf_counter()
     if resuming:

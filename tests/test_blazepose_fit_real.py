@@ -13,10 +13,10 @@ from mvhmr_logs.body.base import BodyModel
 from mvhmr_logs.body.keypoints import get_layout
 from mvhmr_logs.detect import make_detector
 from mvhmr_logs.detect.models import resolve_models_dir
-from mvhmr_logs.detect.selection import SubjectSelector
 from mvhmr_logs.errors import ModelFileError
 from mvhmr_logs.geometry.projection import project_points
 from mvhmr_logs.ingest import IngestOptions, open_recording
+from mvhmr_logs.track.selection import SubjectSelector
 
 FRAMES = (0, 60)  # a standing and a balancing frame
 # Figures the full run (tools/eval_blazepose_fit.py) beats by a margin: median

@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from mvhmr_logs.body.sides import facing_direction
 from mvhmr_logs.detect import make_detector
 from mvhmr_logs.detect.anchors import ssd_anchor_centers
 from mvhmr_logs.detect.blazepose import BLAZEPOSE33_NAMES, FLIP_AGREE_CROP_PX, LANDMARK_SIZE, MIRROR_TWIN
@@ -30,7 +31,6 @@ from mvhmr_logs.detect.roi import (
     letterbox,
     rect_from_alignment_points,
 )
-from mvhmr_logs.detect.selection import facing_direction
 from mvhmr_logs.errors import ConfigError, ModelFileError
 
 # Subject boxes (x0, y0, x1, y1) in frame 0, read off the images by eye (generous by ~10 px).
@@ -310,8 +310,8 @@ def test_mirrored_front_view_is_caught_on_the_real_recording(models_dir: Path, r
     after selection its world landmarks face the camera in every frame, with or without calibration."""
     import dataclasses
 
-    from mvhmr_logs.detect.selection import SubjectSelector
     from mvhmr_logs.ingest import IngestOptions, open_recording
+    from mvhmr_logs.track.selection import SubjectSelector
 
     rec = open_recording(real_mcap, IngestOptions(min_views=1, start_s=0.5, end_s=0.9))
     frames = list(rec.iter_framesets())

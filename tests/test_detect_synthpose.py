@@ -9,9 +9,9 @@ import pytest
 
 pytest.importorskip("transformers")
 
+from mvhmr_logs.body.sides import flip_permutation  # noqa: E402
 from mvhmr_logs.detect import make_detector  # noqa: E402
 from mvhmr_logs.detect.base import Detector  # noqa: E402
-from mvhmr_logs.detect.selection import flip_permutation  # noqa: E402
 from mvhmr_logs.detect.synthpose import SYNTHPOSE52_NAMES, SynthPoseDetector  # noqa: E402
 from mvhmr_logs.errors import ConfigError, ModelFileError  # noqa: E402
 from mvhmr_logs.types import FrameSet, LazyImage, PersonDetection  # noqa: E402

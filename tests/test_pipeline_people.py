@@ -11,11 +11,11 @@ import pyarrow.parquet as pq
 import pytest
 from pipeline_scene import FRAMES, NO_PERSON, ONE_VIEW, project, scene_options, write_scene
 
-from mvhmr_logs.detect.rig import Rig, poses_in_frame_of
+from mvhmr_logs.calib.rig import Rig, poses_in_frame_of
 from mvhmr_logs.errors import ConfigError
 from mvhmr_logs.export.chunked import read_record
 from mvhmr_logs.export.rrd import rows_per_entity
-from mvhmr_logs.export.stitching import SEGMENT_KEY
+from mvhmr_logs.track.stitching import SEGMENT_KEY
 from mvhmr_logs.pipeline import PEOPLE_KEY, RIG_FILE, SimulatedCrash, process
 
 pytestmark = pytest.mark.slow  # whole runs of the pipeline
@@ -132,7 +132,7 @@ def _assert_same_people(a_dir, b_dir) -> None:
 
 def test_two_workers_give_the_people_and_ids_of_one_process(run, shared_run) -> None:
     """The second worker tracks its share afresh under ids of its own; the owner stitches them on
-    (export/stitching.py), in tracks, traces and run.rrd alike."""
+    (track/stitching.py), in tracks, traces and run.rrd alike."""
     assert shared_run.run["workers"] == 2
     one, two = run.out_dir, shared_run.out_dir
     later = read_record(two / "tracks.parts" / "chunk-000000003.parquet").info

@@ -10,7 +10,7 @@ import pyarrow.parquet as pq
 import pytest
 from pipeline_scene import NO_PERSON, ONE_VIEW, project, scene_options, write_scene
 
-from mvhmr_logs.detect.rig import Rig, poses_in_frame_of
+from mvhmr_logs.calib.rig import Rig, poses_in_frame_of
 from mvhmr_logs.pipeline import RIG_FILE, SimulatedCrash, process
 
 pytestmark = pytest.mark.slow

@@ -13,7 +13,7 @@ import torch
 
 from mvhmr_logs.detect.base import inside_image
 from mvhmr_logs.errors import ConfigError
-from mvhmr_logs.export.stitching import ENDS_KEY, SEGMENT_KEY, stitch_person_ids
+from mvhmr_logs.track.stitching import ENDS_KEY, SEGMENT_KEY, stitch_person_ids
 from mvhmr_logs.geometry.projection import distort_normalized, project_points
 from mvhmr_logs.pipeline import _finite_estimates, optional_stage
 from mvhmr_logs.tta.landmarks import MIN_FRAMES, _solve, calibrate_landmarks

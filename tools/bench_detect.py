@@ -23,8 +23,8 @@ import time
 from pathlib import Path
 
 from mvhmr_logs.detect import make_detector
-from mvhmr_logs.detect.selection import SubjectSelector
 from mvhmr_logs.ingest import IngestOptions, open_recording
+from mvhmr_logs.track.selection import SubjectSelector
 from mvhmr_logs.types import FrameSet, LazyImage
 
 

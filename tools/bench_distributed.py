@@ -14,7 +14,7 @@ process ran it, but every worker starts BlazePose's tracking afresh at its share
 saved with the chunk before), and the tracked crops then take another path: the keypoints of later shares
 differ by a few pixels, which the fit carries into the joints. With ``--detector log`` the two runs
 agree to float rounding. With ``--max-people N`` > 1 the rows are paired by frame set and person id,
-and ``person_ids_equal`` says whether the workers' stitched ids (export/stitching.py) are one process's.
+and ``person_ids_equal`` says whether the workers' stitched ids (track/stitching.py) are one process's.
 The last line printed is one JSON object with the figures.
 """
 

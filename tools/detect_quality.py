@@ -34,11 +34,12 @@ import cv2
 import numpy as np
 import torch
 
+from mvhmr_logs.body.sides import left_right_pairs
 from mvhmr_logs.detect import make_detector
-from mvhmr_logs.detect.selection import SubjectSelector, left_right_pairs
 from mvhmr_logs.geometry.projection import camera_tensors, projection_matrix, undistort_pixels
 from mvhmr_logs.geometry.triangulation import triangulate
 from mvhmr_logs.ingest import IngestOptions, open_recording
+from mvhmr_logs.track.selection import SubjectSelector
 from mvhmr_logs.types import CameraModel, Detections
 
 

@@ -39,12 +39,12 @@ from mvhmr_logs.backbones.blazepose_fit import L_HIP, LAYOUT, R_HIP, BlazePoseFi
 from mvhmr_logs.body import load_body_model
 from mvhmr_logs.body.keypoints import get_layout
 from mvhmr_logs.detect import make_detector
-from mvhmr_logs.detect.selection import SubjectSelector
 from mvhmr_logs.geometry.procrustes import similarity_procrustes
 from mvhmr_logs.geometry.projection import project_points, undistort_pixels
 from mvhmr_logs.geometry.rotations import geodesic_angle
 from mvhmr_logs.geometry.triangulation import triangulate
 from mvhmr_logs.ingest import IngestOptions, open_recording
+from mvhmr_logs.track.selection import SubjectSelector
 from mvhmr_logs.types import CameraModel, Detections, FrameSet, ViewEstimate
 
 DEFAULT_MCAP = (

@@ -195,7 +195,6 @@ import pyarrow.parquet as pq
 
 from mvhmr_logs.body.keypoints import COCO17, get_layout
 from mvhmr_logs.detect import make_detector
-from mvhmr_logs.detect.selection import SubjectSelector
 from mvhmr_logs.eval.intervals import median_gap_interval
 from mvhmr_logs.export.options import load_options
 from mvhmr_logs.export.smoothing import smooth_tracks_file
@@ -203,6 +202,7 @@ from mvhmr_logs.export.views import point_errors, project_into
 from mvhmr_logs.geometry.triangulation import triangulate_keypoints
 from mvhmr_logs.ingest import IngestOptions, open_recording
 from mvhmr_logs.pipeline import process
+from mvhmr_logs.track.selection import SubjectSelector
 from mvhmr_logs.tta.landmarks import FACE_POINTS
 
 MIN_CONFIDENCE = 0.5

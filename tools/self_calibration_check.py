@@ -5,7 +5,7 @@ a calibrated run's?
 Reports, per camera: the angle (degrees) between the recovered and the recorded rotation relative to
 the reference camera, and the camera centre's distance (m) from the recorded one, as recovered and
 after the one scale that best fits all centres (the recovered scale comes from the person's build, see
-``mvhmr_logs/detect/rig.py``); then, when a calibrated run's folder is given, the median distance
+``mvhmr_logs/calib/rig.py``); then, when a calibrated run's folder is given, the median distance
 (mm) between its joints and the self-calibrated run's after the one similarity transform that best
 maps the second onto the first over all rows (so a scale error shows in the scale, not the distance).
 
@@ -23,7 +23,7 @@ import numpy as np
 import pyarrow.parquet as pq
 import torch
 
-from mvhmr_logs.detect.rig import Rig, poses_in_frame_of
+from mvhmr_logs.calib.rig import Rig, poses_in_frame_of
 from mvhmr_logs.export.options import ProcessOptions
 from mvhmr_logs.geometry.procrustes import similarity_procrustes
 from mvhmr_logs.ingest import IngestOptions, open_recording

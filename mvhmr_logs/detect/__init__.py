@@ -5,7 +5,7 @@
 - ``log``: keypoints already stored in the recording (layout from the log).
 
 Subject selection across views and time, and left/right swap fixing, are in
-``mvhmr_logs.detect.selection``.
+``mvhmr_logs.track.selection``.
 """
 
 from __future__ import annotations

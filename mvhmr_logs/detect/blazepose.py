@@ -33,6 +33,7 @@ import numpy as np
 from ai_edge_litert.interpreter import Interpreter
 
 from mvhmr_logs.body.keypoints import get_layout
+from mvhmr_logs.body.sides import flip_permutation
 from mvhmr_logs.detect.anchors import ssd_anchor_centers
 from mvhmr_logs.detect.base import Detector
 from mvhmr_logs.detect.decoding import (
@@ -52,7 +53,6 @@ from mvhmr_logs.detect.roi import (
     letterbox,
     rect_from_alignment_points,
 )
-from mvhmr_logs.detect.selection import flip_permutation
 from mvhmr_logs.errors import ModelFileError
 from mvhmr_logs.types import CameraModel, FrameSet, PersonDetection
 

@@ -14,7 +14,7 @@ share's first chunk, unless the chunk before it finished in an earlier run, whos
 takes up as a resume does. A chunk's fit does not depend on other chunks, so with keypoints from the
 log the tracks equal those of one process; with BlazePose a share's crops take another path from its
 first frame set on. With several people each share's tracker has ids of its own, which the owner stitches on
-(export/stitching.py).
+(track/stitching.py).
 """
 
 from __future__ import annotations

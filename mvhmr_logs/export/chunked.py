@@ -35,7 +35,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from mvhmr_logs.errors import InputError, writing_to
-from mvhmr_logs.export.stitching import segment_start, stitch_person_ids
+from mvhmr_logs.track.stitching import segment_start, stitch_person_ids
 
 CHUNK_KEY = b"mvhmr_chunk"
 PART_DIGITS = 9  # part names sort in frame order up to a billion frame sets
@@ -199,7 +199,7 @@ class ChunkedParquetFile:
 
     def consolidate(self) -> None:
         """Rebuild ``path`` from all parts (streamed part by part) and rename it into place; with
-        ``stitch_people``, the person ids of every tracking segment made the run's (export/stitching.py)."""
+        ``stitch_people``, the person ids of every tracking segment made the run's (track/stitching.py)."""
         start = time.perf_counter()
         parts = self.part_paths()
         if not parts:

@@ -36,7 +36,7 @@ which the parts still hold: a resumed run rebuilds ``run.rrd`` from all of them
 once (in batches of ``MERGE_BATCH`` files), then goes on merging incrementally.
 
 A several-people run tracked in more than one piece (``--workers``) has its later pieces' person ids
-stitched on after their chunks were written (export/stitching.py): their chunk parts leave the bodies
+stitched on after their chunks were written (track/stitching.py): their chunk parts leave the bodies
 and loss curves out, and the run's owner writes them under the run's ids into ``people.rrd``
 (``write_people``), rewritten whole by each run that finishes.
 """

@@ -30,7 +30,7 @@ import cv2
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from mvhmr_logs.detect.rig import MIN_SHARED_POINTS, RANSAC_PX, normalised, undistorted_observations
+from mvhmr_logs.track.observations import MIN_SHARED_POINTS, RANSAC_PX, normalised, undistorted_observations
 from mvhmr_logs.types import CameraModel
 
 GATE_PX = 3 * RANSAC_PX  # a pairing whose keypoints lie further than this from their epipolar lines is none

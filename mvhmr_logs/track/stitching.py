@@ -1,7 +1,7 @@
 """Person ids across tracking segments: one id per person in a several-people run whose frame sets
 were tracked by more than one tracker (``--workers N`` with ``--max-people`` > 1).
 
-A *segment* is a run of consecutive chunks that one people tracker (detect/people.py) followed
+A *segment* is a run of consecutive chunks that one people tracker (track/people.py) followed
 frame set by frame set; its ids are its own. The run's first segment keeps its ids, so a run tracked
 in one piece (one process, resumes included: they carry the tracker over) is left as it is. Every
 later segment's people are matched to the people seen before it, as the tracker itself would
@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from mvhmr_logs.detect.selection import SelectionConfig
+from mvhmr_logs.track.selection import SelectionConfig
 from mvhmr_logs.types import BodyTrackRow
 
 SEGMENT_KEY = "people_segment"  # a chunk record's tracking segment: {"start": frame, "first": bool}

@@ -1,4 +1,4 @@
-"""Pairing people across cameras before any camera pose is known (detect/association.py)."""
+"""Pairing people across cameras before any camera pose is known (track/association.py)."""
 
 from __future__ import annotations
 
@@ -7,8 +7,8 @@ import dataclasses
 import numpy as np
 import pytest
 
-from mvhmr_logs.detect.association import associate_people
 from mvhmr_logs.eval.rigs import make_rig
+from mvhmr_logs.track.association import associate_people
 
 FRAMES, POINTS = 24, 17
 

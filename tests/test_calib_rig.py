@@ -1,4 +1,4 @@
-"""Recovering a rig's extrinsics from the person it films (detect/rig.py)."""
+"""Recovering a rig's extrinsics from the person it films (calib/rig.py)."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from mvhmr_logs.detect.rig import Rig, initial_rig, poses_in_frame_of, recover_rig, segment_lengths
+from mvhmr_logs.calib.rig import Rig, initial_rig, poses_in_frame_of, recover_rig, segment_lengths
 from mvhmr_logs.errors import InputError
 from mvhmr_logs.eval.rigs import make_rig
 

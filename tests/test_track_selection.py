@@ -8,15 +8,10 @@ import json
 import numpy as np
 import pytest
 
+from mvhmr_logs.body.sides import facing_direction, flip_permutation, left_right_pairs, swapped
 from mvhmr_logs.detect.blazepose import BLAZEPOSE33_NAMES
-from mvhmr_logs.detect.selection import (
-    SubjectSelector,
-    facing_direction,
-    flip_permutation,
-    left_right_pairs,
-    swapped,
-)
 from mvhmr_logs.detect.synthpose import SYNTHPOSE52_NAMES
+from mvhmr_logs.track.selection import SubjectSelector
 from mvhmr_logs.types import CameraModel, Detections, PersonDetection
 
 NAMES = BLAZEPOSE33_NAMES
@@ -248,7 +243,7 @@ def test_unknown_layout_still_selects_without_pairing() -> None:
 
 
 def test_arms_only_mirror_is_fixed_with_calibration() -> None:
-    from mvhmr_logs.detect.selection import part_flips
+    from mvhmr_logs.body.sides import part_flips
 
     arms = part_flips(NAMES)["arms"]
     cameras, dets, truth = scene(frames=6)
@@ -299,7 +294,7 @@ def _symmetric_stance(frames: int, noise_m: float, seed: int = 0):
 def test_uncalibrated_views_keep_the_detectors_sides_when_shapes_cannot_tell() -> None:
     """A mirror image nearly equal to the body (a symmetric stance; a gait's double support) leaves
     the labellings' shape costs within the landmarks' noise: the detector's own labels stand."""
-    from mvhmr_logs.detect.selection import SelectionConfig
+    from mvhmr_logs.track.selection import SelectionConfig
 
     cameras, dets = _symmetric_stance(frames=20, noise_m=0.02)
     selector = SubjectSelector(NAMES)

@@ -8,8 +8,8 @@ import numpy as np
 from pipeline_scene import project, ring_cameras
 
 from mvhmr_logs.body.keypoints import get_layout
-from mvhmr_logs.detect.people import PeopleTracker
-from mvhmr_logs.detect.selection import SelectionConfig
+from mvhmr_logs.track.people import PeopleTracker
+from mvhmr_logs.track.selection import SelectionConfig
 from mvhmr_logs.types import Detections, PersonDetection
 
 LAYOUT = "blazepose33"

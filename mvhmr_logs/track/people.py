@@ -22,7 +22,7 @@ Ids are never reused within a run. ``state`` / ``restore`` carry the tracked
 people's last 3D keypoints over a resume, so a resumed run keeps its ids.
 Calibrated views only: without extrinsics nothing says which detection in one
 view is which in another (a self-calibrated run first recovers the poses from
-the people, detect/association.py and detect/rig.py).
+the people, track/association.py and calib/rig.py).
 """
 
 from __future__ import annotations
@@ -33,7 +33,7 @@ from typing import Any
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from mvhmr_logs.detect.selection import SelectionConfig, SubjectSelector, same_detection
+from mvhmr_logs.track.selection import SelectionConfig, SubjectSelector, same_detection
 from mvhmr_logs.types import CameraModel, Detections, PersonDetection
 
 MIN_VIEWS_NEW = 2  # calibrated views that must agree on a newcomer

@@ -1,4 +1,4 @@
-"""Person ids over tracking segments (export/stitching.py), and the chunk plan's predecessors."""
+"""Person ids over tracking segments (track/stitching.py), and the chunk plan's predecessors."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ from test_export_parquet import JOINTS, _meta, _row
 
 from mvhmr_logs.export.chunked import ChunkRecord, FrameRangeReader, chunk_predecessors
 from mvhmr_logs.export.parquet import TraceRows, TracksWriter
-from mvhmr_logs.export.stitching import ENDS_KEY, SEGMENT_KEY, person_ends, stitch_person_ids
+from mvhmr_logs.track.stitching import ENDS_KEY, SEGMENT_KEY, person_ends, stitch_person_ids
 
 FPS = 60
 

@@ -6,7 +6,7 @@ import json
 
 import numpy as np
 
-from mvhmr_logs.detect.state import array_from_json, array_to_json
+from mvhmr_logs.track.state import array_from_json, array_to_json
 
 
 def test_arrays_round_trip_through_json_with_dtype_shape_and_nan() -> None:

@@ -1,0 +1,1 @@
+"""Cameras estimated from the people in view: rig recovery (``rig.py``) and its bundle adjustment."""
