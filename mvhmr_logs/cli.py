@@ -7,6 +7,8 @@ print one line and exit non-zero, never a traceback.
 from __future__ import annotations
 
 import sys
+import time
+from typing import Any
 
 import typer
 
@@ -121,7 +123,8 @@ def process_cmd(
         None, "--rrd-every", help="run.rrd shows every N-th frame set (default 1); the tracks keep all."
     ),
     overwrite: bool = typer.Option(None, "--overwrite", help="Start again instead of resuming."),
-    quiet: bool = typer.Option(None, "--quiet", help="No progress output."),
+    quiet: bool = typer.Option(None, "--quiet", help="Warnings only: no progress, no messages."),
+    verbose: bool = typer.Option(False, "-v", "--verbose", help="Debug messages too."),
     workers: int = typer.Option(None, "--workers", help="Worker processes sharing the chunks (default 1)."),
     executor: str = typer.Option(None, "--executor", help="processes (default: this machine) | ray."),
     ray_address: str = typer.Option(None, "--ray-address", help="Ray cluster to join (default: start one)."),
@@ -130,7 +133,7 @@ def process_cmd(
 ) -> None:
     """Recording → tracks.parquet (body tracks), traces.parquet, run.rrd (Rerun) and run.json."""
     from mvhmr_logs.export.options import load_options
-    from mvhmr_logs.pipeline import RichProgress, process
+    from mvhmr_logs.pipeline import process
 
     if export is not None:
         from mvhmr_logs.interop import check_available, parse_formats
@@ -149,8 +152,7 @@ def process_cmd(
              "ray_address": ray_address, "worker_threads": worker_threads,
              "component": component, "preset": preset}
     options = load_options(recording, flags, config)
-    progress = RichProgress(quiet=options.quiet)
-    result = process(options, progress=progress)
+    result = process(options, progress=console_logging(options.quiet, verbose))
     if not options.quiet:
         run = result.run
         wall = run.get("timings_s", {}).get("wall_this_run")
@@ -240,7 +242,7 @@ def demo_cmd(
     from mvhmr_logs.body import load_body_model
     from mvhmr_logs.eval.demo import read_ground_truth, score_people, score_tracks, write_demo_recording
     from mvhmr_logs.export.options import load_options
-    from mvhmr_logs.pipeline import RichProgress, process
+    from mvhmr_logs.pipeline import process
 
     if frames < 2:
         raise typer.BadParameter("--frames must be at least 2")
@@ -265,7 +267,7 @@ def demo_cmd(
     options = load_options(str(rec.path), {"out_dir": str(folder / "demo.mvhmr"), "steps": steps,
                                            "overwrite": True, "quiet": quiet, "max_people": people,
                                            "mode": mode, "subject_height_m": subject_height}, None)
-    result = process(options, progress=RichProgress(quiet=quiet))
+    result = process(options, progress=console_logging(quiet))
     if people == 1:
         scores = score_tracks(result.out_dir / "tracks.parquet", truth, body)
         typer.echo(f"MPJPE {scores['mpjpe_mm']:.1f} mm  PA-MPJPE {scores['pa_mpjpe_mm']:.1f} mm  "
@@ -281,6 +283,79 @@ def demo_cmd(
                    f"stored in the recording)")
     typer.echo(f"rerun: {result.out_dir / 'run.rrd'}   tracks: {result.out_dir / 'tracks.parquet'}   "
                f"({time.perf_counter() - t0:.0f} s)")
+
+
+# -- console: logging and the progress bar -----------------------------------------------------------
+def console_logging(quiet: bool = False, verbose: bool = False) -> RichProgress:
+    """Send the package's log records to stderr through Rich (warnings only with ``quiet``, debug too
+    with ``verbose``, else info) and return the progress bar that shares that console."""
+    import logging
+
+    from rich.console import Console
+    from rich.logging import RichHandler
+
+    console = Console(stderr=True)
+    logger = logging.getLogger("mvhmr_logs")
+    for handler in [h for h in logger.handlers if getattr(h, "_mvhmr_console", False)]:
+        logger.removeHandler(handler)  # a second command in one process (tests) replaces the first's
+    handler = RichHandler(console=console, show_time=False, show_path=False, markup=False)
+    handler._mvhmr_console = True  # type: ignore[attr-defined]
+    logger.addHandler(handler)
+    logger.setLevel(logging.WARNING if quiet else logging.DEBUG if verbose else logging.INFO)
+    return RichProgress(quiet=quiet, console=console)
+
+
+class RichProgress:
+    """A rich progress bar with frame sets/s and ETA on ``console``; ``quiet`` shows nothing."""
+
+    def __init__(self, quiet: bool = False, console: Any = None) -> None:
+        self.quiet = quiet
+        self.console = console
+        self._progress: Any = None
+        self._task: Any = None
+
+    def start(self, total: int | None, done: int = 0) -> None:
+        if self.quiet:
+            return
+        from rich.console import Console
+        from rich.progress import (
+            BarColumn,
+            MofNCompleteColumn,
+            Progress,
+            TextColumn,
+            TimeElapsedColumn,
+            TimeRemainingColumn,
+        )
+
+        self._progress = Progress(
+            TextColumn("[bold]process"),
+            BarColumn(),
+            MofNCompleteColumn(),
+            TextColumn("{task.fields[rate]}"),
+            TimeElapsedColumn(),
+            TextColumn("ETA"),
+            TimeRemainingColumn(),
+            TextColumn("{task.fields[info]}"),
+            console=self.console or Console(stderr=True),
+            transient=False,
+        )
+        self._progress.start()
+        self._task = self._progress.add_task("frames", total=total, completed=done, rate="", info="")
+        self._t0 = time.perf_counter()
+        self._done0 = done
+        self._done = done
+
+    def advance(self, n: int, info: str = "") -> None:
+        if self.quiet or self._progress is None:
+            return
+        self._done += n
+        rate = (self._done - self._done0) / max(time.perf_counter() - self._t0, 1e-9)
+        self._progress.update(self._task, advance=n, rate=f"{rate:.2f} frames/s", info=info)
+
+    def stop(self) -> None:
+        if self._progress is not None:
+            self._progress.stop()
+            self._progress = None
 
 
 def main() -> None:

@@ -92,11 +92,11 @@ def files(tmp_path_factory) -> dict[str, Path]:
 
 def _stages(files, **options):
     from mvhmr_logs.ingest.recording import IngestOptions, open_recording
-    from mvhmr_logs.pipeline import _build_stages
+    from mvhmr_logs.pipeline.stages import build_stages
 
     opts = ProcessOptions(input=files["scene"], detector="log", device="cpu", **options)
     cameras = dict(open_recording(files["scene"], IngestOptions()).cameras)
-    return _build_stages(opts, cameras, "cpu", "calibrated")
+    return build_stages(opts, cameras, "cpu", "calibrated")
 
 
 def test_the_component_reaches_the_backbone(files) -> None:

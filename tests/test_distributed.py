@@ -189,13 +189,13 @@ def test_a_failing_worker_is_raised_after_the_others_finish(tmp_path) -> None:
 
 
 def test_a_second_run_into_a_folder_in_use_is_refused(tmp_path) -> None:
-    from mvhmr_logs.pipeline import _output_lock
+    from mvhmr_logs.pipeline.outputs import output_lock
 
     recording = tmp_path / "a.mcap"
     recording.write_bytes(b"not read: the lock is checked first")
     out = tmp_path / "out"
     out.mkdir()
-    with _output_lock(out), pytest.raises(ConfigError, match="another mvhmr-logs process"):
+    with output_lock(out), pytest.raises(ConfigError, match="another mvhmr-logs process"):
         process(ProcessOptions(input=recording, out_dir=out))
 
 

@@ -15,8 +15,8 @@ from mvhmr_logs.calib.rig import Rig, poses_in_frame_of
 from mvhmr_logs.errors import ConfigError
 from mvhmr_logs.export.chunked import read_record
 from mvhmr_logs.export.rrd import rows_per_entity
-from mvhmr_logs.track.stitching import SEGMENT_KEY
 from mvhmr_logs.pipeline import PEOPLE_KEY, RIG_FILE, SimulatedCrash, process
+from mvhmr_logs.track.stitching import SEGMENT_KEY
 
 pytestmark = pytest.mark.slow  # whole runs of the pipeline
 
@@ -195,11 +195,11 @@ def test_self_calibrated_rig_from_two_people(scene, tmp_path) -> None:
 
 
 def test_a_mesh_reposed_from_a_track_row_is_the_fitted_mesh(anny_body) -> None:
-    """The stitched people's meshes in run.rrd come from the rows' parameters (_posed_vertices)."""
+    """The stitched people's meshes in run.rrd come from the rows' parameters (posed_vertices)."""
     import roma
     import torch
 
-    from mvhmr_logs.pipeline import _posed_vertices
+    from mvhmr_logs.pipeline.visuals import posed_vertices
 
     gen = torch.Generator().manual_seed(0)
     joints = anny_body.num_body_joints
@@ -217,5 +217,5 @@ def test_a_mesh_reposed_from_a_track_row_is_the_fitted_mesh(anny_body) -> None:
         }
         for i in range(2)
     ]
-    error_m = np.abs(_posed_vertices(anny_body, rows) - fitted.numpy()).max()
+    error_m = np.abs(posed_vertices(anny_body, rows) - fitted.numpy()).max()
     assert error_m < 1e-4

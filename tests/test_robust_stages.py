@@ -7,15 +7,18 @@ image, stitching with NaN ends and the pipeline's guard itself.
 
 from __future__ import annotations
 
+import logging
+
 import numpy as np
 import pytest
 import torch
 
 from mvhmr_logs.detect.base import inside_image
 from mvhmr_logs.errors import ConfigError
-from mvhmr_logs.track.stitching import ENDS_KEY, SEGMENT_KEY, stitch_person_ids
 from mvhmr_logs.geometry.projection import distort_normalized, project_points
-from mvhmr_logs.pipeline import _finite_estimates, optional_stage
+from mvhmr_logs.pipeline import optional_stage
+from mvhmr_logs.pipeline.stages import Item, finite_estimates
+from mvhmr_logs.track.stitching import ENDS_KEY, SEGMENT_KEY, stitch_person_ids
 from mvhmr_logs.tta.landmarks import MIN_FRAMES, _solve, calibrate_landmarks
 from mvhmr_logs.types import Detections, PersonDetection, ViewEstimate
 
@@ -124,8 +127,6 @@ def test_keypoints_off_the_image_are_not_observations() -> None:
 
 
 def test_a_non_finite_view_estimate_is_dropped_and_counted_not_fused() -> None:
-    from mvhmr_logs.pipeline import _Item
-
     def estimate(camera: str, value: float) -> ViewEstimate:
         return ViewEstimate(
             camera, 0, np.eye(3), np.zeros((2, 3, 3)), np.zeros(4), np.full(3, value), np.eye(3), {}
@@ -133,8 +134,8 @@ def test_a_non_finite_view_estimate_is_dropped_and_counted_not_fused() -> None:
 
     person = PersonDetection(np.zeros(4), np.zeros((17, 3)), "coco17")
     det = Detections(0, {"a": (person,), "b": (person,), "c": (person,)})
-    item = _Item(frameset=None, detections=det, person_id=0)  # type: ignore[arg-type]
-    kept, dropped = _finite_estimates([item], [[estimate("a", 1.0), estimate("b", np.nan)]])
+    item = Item(frameset=None, detections=det, person_id=0)  # type: ignore[arg-type]
+    kept, dropped = finite_estimates([item], [[estimate("a", 1.0), estimate("b", np.nan)]])
     assert [e.camera for e in kept[0]] == ["a"]
     assert sorted(dropped) == [
         ("b", "non-finite single-view estimate"),
@@ -158,21 +159,21 @@ def test_stitching_with_nan_ends_and_without_segments_is_total() -> None:
     assert stitch_person_ids([{"framesets": 3}]) == {}
 
 
-def test_a_failing_optional_stage_warns_once_and_a_setting_error_still_ends_the_run() -> None:
+def test_a_failing_optional_stage_warns_once_and_a_setting_error_still_ends_the_run(caplog) -> None:
     warnings: list[str] = []
-    said: list[str] = []
 
     def singular() -> None:
         raise torch.linalg.LinAlgError("torch.linalg.solve: The solver failed\nbecause the input is singular")
 
-    assert optional_stage("landmark calibration", warnings, said.append, singular) is None
+    with caplog.at_level(logging.WARNING, logger="mvhmr_logs"):
+        assert optional_stage("landmark calibration", warnings, singular) is None
     assert len(warnings) == 1 and "\n" not in warnings[0]
     assert warnings[0].startswith("landmark calibration skipped (LinAlgError: torch.linalg.solve")
-    assert said == [f"warning: {warnings[0]}"]
-    assert optional_stage("x", warnings, said.append, lambda a: a + 1, 1) == 2
+    assert [(r.levelno, r.getMessage()) for r in caplog.records] == [(logging.WARNING, warnings[0])]
+    assert optional_stage("x", warnings, lambda a: a + 1, 1) == 2
 
     def bad_setting() -> None:
         raise ConfigError("TTA setting landmark_points must be one of face")
 
     with pytest.raises(ConfigError):
-        optional_stage("landmark calibration", warnings, said.append, bad_setting)
+        optional_stage("landmark calibration", warnings, bad_setting)

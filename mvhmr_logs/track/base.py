@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from typing import Any, Generic, Protocol, TypeVar
 
 from mvhmr_logs.body.keypoints import get_layout
@@ -25,6 +26,16 @@ class _Memory(Protocol):
 
 
 Inner = TypeVar("Inner", bound=_Memory)
+
+
+@dataclass(frozen=True)
+class Sample:
+    """Frame sets sampled for calibration with their raw detections, the detections' keypoint
+    ``names``, and ``keep``: the keypoints that pair people across views without camera poses."""
+
+    raw: Sequence[tuple[FrameSet, Detections]]
+    names: Sequence[str]
+    keep: Sequence[int]
 
 
 class Tracker(ABC, Generic[Inner]):
@@ -75,15 +86,8 @@ class Tracker(ABC, Generic[Inner]):
 
     @abstractmethod
     def sample_people(
-        self,
-        raw: Sequence[tuple[FrameSet, Detections]],
-        names: Sequence[str],
-        keep: Sequence[int],
-        cameras: Mapping[str, CameraModel],
-        posed: bool,
-        min_confidence: float,
+        self, sample: Sample, cameras: Mapping[str, CameraModel], posed: bool, min_confidence: float
     ) -> list[tuple[FrameSet, Detections]]:
-        """One (frame set, detections) per person and frame set of a calibration sample, that person
-        first in every view that has them, by fresh trackers (this one's memory is left alone).
-        ``posed``: ``cameras`` carry (recovered) extrinsics; ``keep`` the keypoints that pair people
-        across views without them."""
+        """One (frame set, detections) per person and frame set of a calibration ``sample``, that
+        person first in every view that has them, by fresh trackers (this one's memory is left
+        alone). ``posed``: ``cameras`` carry (recovered) extrinsics."""

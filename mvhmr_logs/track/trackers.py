@@ -9,7 +9,7 @@ from typing import Any
 import numpy as np
 
 from mvhmr_logs.track.association import associate_people
-from mvhmr_logs.track.base import Tracker
+from mvhmr_logs.track.base import Sample, Tracker
 from mvhmr_logs.track.people import PeopleTracker
 from mvhmr_logs.track.selection import SubjectSelector
 from mvhmr_logs.track.stitching import ENDS_KEY, SEGMENT_KEY, person_ends
@@ -32,16 +32,10 @@ class SubjectTracker(Tracker[SubjectSelector]):
         return {0: detections}
 
     def sample_people(
-        self,
-        raw: Sequence[tuple[FrameSet, Detections]],
-        names: Sequence[str],
-        keep: Sequence[int],
-        cameras: Mapping[str, CameraModel],
-        posed: bool,
-        min_confidence: float,
+        self, sample: Sample, cameras: Mapping[str, CameraModel], posed: bool, min_confidence: float
     ) -> list[tuple[FrameSet, Detections]]:
-        selector = SubjectSelector(names)
-        return [(fs, selector.update(det, cameras)) for fs, det in raw]
+        selector = SubjectSelector(sample.names)
+        return [(fs, selector.update(det, cameras)) for fs, det in sample.raw]
 
 
 class PeopleTracking(Tracker[PeopleTracker]):
@@ -65,21 +59,16 @@ class PeopleTracking(Tracker[PeopleTracker]):
         return {}
 
     def sample_people(
-        self,
-        raw: Sequence[tuple[FrameSet, Detections]],
-        names: Sequence[str],
-        keep: Sequence[int],
-        cameras: Mapping[str, CameraModel],
-        posed: bool,
-        min_confidence: float,
+        self, sample: Sample, cameras: Mapping[str, CameraModel], posed: bool, min_confidence: float
     ) -> list[tuple[FrameSet, Detections]]:
         """Posed: everyone by triangulation (``PeopleTracker``, each frame set on its own); else
         everyone paired across the cameras by epipolar geometry (track/association.py)."""
+        raw, keep = sample.raw, sample.keep
         if posed:
             return [
                 (fs, people)
                 for fs, det in raw
-                for people in PeopleTracker(names, self.max_people).update(det, cameras).values()
+                for people in PeopleTracker(sample.names, self.max_people).update(det, cameras).values()
             ]
 
         def everyone(det: Detections, camera: str) -> np.ndarray:  # [P, len(keep), 3]
