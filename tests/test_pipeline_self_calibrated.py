@@ -4,6 +4,7 @@ resume, and the tracks in the reference camera's frame where they reproject onto
 from __future__ import annotations
 
 import json
+import logging
 
 import numpy as np
 import pyarrow.parquet as pq
@@ -68,24 +69,18 @@ def test_self_calibrated_run_recovers_the_rig_and_tracks_in_its_reference_frame(
     assert result.run["rows"] == len(rows)
 
 
-def test_self_calibrated_run_resumes_on_its_saved_rig(scene, whole, tmp_path) -> None:
+def test_self_calibrated_run_resumes_on_its_saved_rig(scene, whole, tmp_path, caplog) -> None:
     path, _ = scene
     parts = tmp_path / "parts"
     with pytest.raises(SimulatedCrash):
         process(scene_options(path, parts, mode="self-calibrated", batch_frames=4, fail_after_chunks=1))
     saved = (parts / RIG_FILE).read_text()
-    messages = []
-
-    class Recorder:
-        def start(self, total, done=0): ...
-        def advance(self, n, info=""): ...
-        def stop(self): ...
-        def message(self, text):
-            messages.append(text)
-
-    process(scene_options(path, parts, mode="self-calibrated", batch_frames=4), progress=Recorder())
+    with caplog.at_level(logging.INFO, logger="mvhmr_logs"):
+        process(scene_options(path, parts, mode="self-calibrated", batch_frames=4))
     assert (parts / RIG_FILE).read_text() == saved
+    messages = [r.getMessage() for r in caplog.records]
     assert any(m.startswith("self-calibration: the camera poses in") for m in messages)
+    assert "self-calibration: the camera poses in" in (parts / "run.log").read_text()
     a = pq.read_table(whole[0] / "tracks.parquet").to_pandas()
     b = pq.read_table(parts / "tracks.parquet").to_pandas()
     assert a.drop(columns=["joints3d"]).astype(str).equals(b.drop(columns=["joints3d"]).astype(str))

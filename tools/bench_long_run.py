@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import sys
 import tempfile
 import time
@@ -81,9 +82,6 @@ class ChunkClock:
         self.marks: list[tuple[float, int, int]] = []  # (perf_counter s, frame sets done, RSS bytes)
         self._done = 0
 
-    def message(self, text: str) -> None:
-        print(text, flush=True)
-
     def start(self, total: int | None, done: int = 0) -> None:
         self._done = done
 
@@ -114,6 +112,7 @@ def main() -> None:
     parser.add_argument("--rrd-every", type=int, default=1)
     parser.add_argument("--keep", type=Path, default=None, help="write here, and keep (default: a temp dir)")
     args = parser.parse_args()
+    logging.basicConfig(level=logging.INFO, format="%(message)s")  # the run's messages, as they come
     torch.manual_seed(0)
     with tempfile.TemporaryDirectory() as tmp:
         work = args.keep or Path(tmp)
