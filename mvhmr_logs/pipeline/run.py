@@ -125,7 +125,7 @@ def _run_chunk(
         chunk, stats, ctimer, want_images=run.options.rrd_images != "none"
     )
     if result is not None:
-        run.tracks.setjoint_names(result.joint_names)
+        run.tracks.set_joint_names(result.joint_names)
     fused_rows = len(rows)
     with ctimer("export"):
         rows, traces = finite_rows(rows, traces, run.tracks.nan_report)
