@@ -16,10 +16,11 @@ from typer.testing import CliRunner
 
 import mvhmr_logs.body as body_room
 from mvhmr_logs.cli import app
+from mvhmr_logs.distributed import process
 from mvhmr_logs.distributed.batch import BATCH_FILE, BATCH_LOCK, run_batch
 from mvhmr_logs.distributed.batch_plan import job_options, plan_batch
 from mvhmr_logs.errors import ConfigError, InputError, OutputError
-from mvhmr_logs.pipeline import SimulatedCrash, process
+from mvhmr_logs.pipeline import SimulatedCrash
 
 FLAGS = ["--detector", "log", "--steps", str(STEPS), "--batch-frames", "2", "--device", "cpu", "--quiet"]
 FLAG_VALUES = {"detector": "log", "steps": STEPS, "batch_frames": 2, "device": "cpu", "quiet": True}

@@ -42,11 +42,6 @@ UNNAMED_SHARED = {"__init__", "safe_pickle", "registry", "settings"}
 # for now. The test fails when an entry is no longer needed, so whoever removes the import deletes it.
 # (file glob relative to mvhmr_logs/, imported module prefix): reason
 KNOWN_EXCEPTIONS: dict[tuple[str, str], str] = {
-    ("pipeline.py", "mvhmr_logs.distributed"): (
-        "the chunk loop hands run_distributed its worker function; DESIGN.md puts distributed above "
-        "pipeline, so the call has to come from distributed/ (or cli) into pipeline, not the other way"
-    ),
-    ("pipeline/*.py", "mvhmr_logs.distributed"): "the same call once pipeline.py is the pipeline/ package",
     ("ingest/sample.py", "mvhmr_logs.geometry"): (
         "the sample-recording maker places its cameras with geometry.projection.look_at; it belongs "
         "with the synthetic scenes (eval/) or tools/, not in the shared ingest/"
@@ -189,15 +184,15 @@ def test_checker_applies_known_exceptions_to_their_files_only(tmp_path: Path) ->
     package = _plant(
         tmp_path,
         {
-            "pipeline/run.py": "from mvhmr_logs.distributed import run_distributed\n",
+            "ingest/sample.py": "from mvhmr_logs.geometry.projection import look_at\n",
+            "ingest/source.py": "from mvhmr_logs.geometry.projection import look_at\n",
             "pipeline/stages.py": "from mvhmr_logs.cli import main\n",
-            "eval/demo.py": "from mvhmr_logs.distributed import run_distributed\n",
         },
     )
     offences, used = layering_offences(package)
-    assert used == {("pipeline/*.py", "mvhmr_logs.distributed")}
+    assert used == {("ingest/sample.py", "mvhmr_logs.geometry")}
     assert sorted(offences) == [
-        "eval/demo.py:1: eval imports mvhmr_logs.distributed (distributed)",
+        "ingest/source.py:1: ingest imports mvhmr_logs.geometry.projection (geometry)",
         "pipeline/stages.py:1: pipeline imports mvhmr_logs.cli (cli)",
     ]
 

@@ -11,12 +11,13 @@ import pyarrow.parquet as pq
 import pytest
 from pipeline_scene import FRAMES, NO_PERSON, ONE_VIEW, project, scene_options, write_scene
 
-from mvhmr_logs.detect.rig import Rig, poses_in_frame_of
+from mvhmr_logs.calib.rig import Rig, poses_in_frame_of
+from mvhmr_logs.distributed import process as process_shared
 from mvhmr_logs.errors import ConfigError
 from mvhmr_logs.export.chunked import read_record
 from mvhmr_logs.export.rrd import rows_per_entity
-from mvhmr_logs.export.stitching import SEGMENT_KEY
 from mvhmr_logs.pipeline import PEOPLE_KEY, RIG_FILE, SimulatedCrash, process
+from mvhmr_logs.track.stitching import SEGMENT_KEY
 
 pytestmark = pytest.mark.slow  # whole runs of the pipeline
 
@@ -120,7 +121,7 @@ def shared_run(scene, tmp_path_factory):
     """Two workers, one chunk per frame set: shares 0-2 and 3-4, the second tracked afresh at frame 3."""
     path, _ = scene
     out = tmp_path_factory.mktemp("people_workers")
-    return process(_one_chunk_per_frame_set(path, out, workers=2, worker_threads=1, keep_parts=True))
+    return process_shared(_one_chunk_per_frame_set(path, out, workers=2, worker_threads=1, keep_parts=True))
 
 
 def _assert_same_people(a_dir, b_dir) -> None:
@@ -132,7 +133,7 @@ def _assert_same_people(a_dir, b_dir) -> None:
 
 def test_two_workers_give_the_people_and_ids_of_one_process(run, shared_run) -> None:
     """The second worker tracks its share afresh under ids of its own; the owner stitches them on
-    (export/stitching.py), in tracks, traces and run.rrd alike."""
+    (track/stitching.py), in tracks, traces and run.rrd alike."""
     assert shared_run.run["workers"] == 2
     one, two = run.out_dir, shared_run.out_dir
     later = read_record(two / "tracks.parts" / "chunk-000000003.parquet").info
@@ -195,11 +196,11 @@ def test_self_calibrated_rig_from_two_people(scene, tmp_path) -> None:
 
 
 def test_a_mesh_reposed_from_a_track_row_is_the_fitted_mesh(anny_body) -> None:
-    """The stitched people's meshes in run.rrd come from the rows' parameters (_posed_vertices)."""
+    """The stitched people's meshes in run.rrd come from the rows' parameters (posed_vertices)."""
     import roma
     import torch
 
-    from mvhmr_logs.pipeline import _posed_vertices
+    from mvhmr_logs.pipeline.visuals import posed_vertices
 
     gen = torch.Generator().manual_seed(0)
     joints = anny_body.num_body_joints
@@ -217,5 +218,5 @@ def test_a_mesh_reposed_from_a_track_row_is_the_fitted_mesh(anny_body) -> None:
         }
         for i in range(2)
     ]
-    error_m = np.abs(_posed_vertices(anny_body, rows) - fitted.numpy()).max()
+    error_m = np.abs(posed_vertices(anny_body, rows) - fitted.numpy()).max()
     assert error_m < 1e-4

@@ -7,7 +7,7 @@
 Each name maps to a module exposing ``build(spec: DetectorSpec) -> Detector``, imported only when
 that detector is built; a new detector is one new module and one line here.
 Subject selection across views and time, and left/right swap fixing, are in
-``mvhmr_logs.detect.selection``.
+``mvhmr_logs.track.selection``.
 """
 
 from __future__ import annotations

@@ -50,7 +50,7 @@ class SharedModels:
     def _detector(self, options: ProcessOptions) -> Any:
         from mvhmr_logs.detect import make_detector
 
-        # what pipeline._build_stages builds it from, but the recording (only the log detector's)
+        # what pipeline.stages.build_models builds it from, but the recording (only the log detector's)
         settings = {"models_dir": options.models_dir, "weights": options.detector_weights,
                     "max_people": options.max_people, "flip_test": options.uses_flip_test()}
         key = (options.detector, *(str(v) for v in settings.values()))
