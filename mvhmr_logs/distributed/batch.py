@@ -26,8 +26,8 @@ from typing import Any
 from mvhmr_logs.distributed.batch_plan import BatchJob, job_options, plan_batch
 from mvhmr_logs.distributed.batch_progress import BatchProgress
 from mvhmr_logs.distributed.shared_models import SharedModels
-from mvhmr_logs.errors import ConfigError, MvhmrError, writing_to
-from mvhmr_logs.export.outdir import prepare_output_dir
+from mvhmr_logs.errors import MvhmrError, writing_to
+from mvhmr_logs.export.outdir import held_exclusively, prepare_output_dir
 from mvhmr_logs.settings import ProcessOptions
 
 BATCH_FILE = "batch.json"
@@ -269,15 +269,7 @@ def exporting(formats: Any) -> Callable[[Path], None]:
 def _batch_lock(root: Path) -> Iterator[None]:
     """Hold ``root/.batch.lock`` for the batch: two batches into one root would fight over its
     ``batch.json`` (each recording's own run has its own lock as well)."""
-    import fcntl  # noqa: PLC0415 - POSIX only, like the run's own lock
-
-    with writing_to(root / BATCH_LOCK):
-        handle = open(root / BATCH_LOCK, "w")  # noqa: SIM115 - held for the batch, closed below
-    with handle:
-        try:
-            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            raise ConfigError(f"{root}: another batch is writing there (its {BATCH_FILE})") from None
+    with held_exclusively(root / BATCH_LOCK, f"{root}: another batch is writing there (its {BATCH_FILE})"):
         yield
 
 

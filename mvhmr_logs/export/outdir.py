@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import os
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 from mvhmr_logs.errors import ConfigError, writing_to
@@ -25,3 +27,19 @@ def prepare_output_dir(out: Path) -> None:
     with writing_to(out):
         probe.write_bytes(b"")
         os.unlink(probe)
+
+
+@contextmanager
+def held_exclusively(lock_file: Path, busy: str) -> Iterator[None]:
+    """Hold an exclusive lock on ``lock_file`` (made if missing) while the block runs; another process
+    holding it is a ``ConfigError`` saying ``busy``."""
+    import fcntl  # noqa: PLC0415 - POSIX only, like the rest of the run's file handling
+
+    with writing_to(lock_file):
+        handle = open(lock_file, "w")  # noqa: SIM115 - held for the block, closed below
+    with handle:
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise ConfigError(busy) from None
+        yield

@@ -72,8 +72,8 @@ class RrdParts:
         so a full disk or a file-size limit is an ``OutputError`` naming the file (Rerun's file sink
         only logs it, and its flush then waits forever; reading the stream in pieces before the
         end gave parts that fail their CRC check). One stream for all parts: rerun-sdk 0.41 keeps
-        memory for every stream made (we measured 20-40 % of what was logged to it), which a new
-        stream per chunk turned into growth without bound over a long run."""
+        memory for every stream made, which a new stream per chunk turned into growth without bound
+        over a long run (docs/notes/code-figures.md)."""
         with writing_to(self.parts_dir):
             self.parts_dir.mkdir(parents=True, exist_ok=True)
         if self._stream is None:

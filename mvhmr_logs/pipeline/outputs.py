@@ -9,7 +9,7 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
-from mvhmr_logs.errors import ConfigError
+from mvhmr_logs.export.outdir import held_exclusively
 
 LOCK_FILE = ".lock"  # held by the process that owns the run
 LOG_FILE = "run.log"  # the run's log records, appended to by each process that owns the run
@@ -20,13 +20,7 @@ LOG_FORMAT = "%(asctime)s %(levelname)s %(name)s: %(message)s"
 @contextmanager
 def output_lock(out: Path) -> Iterator[None]:
     """Hold ``out/.lock`` for the run: two runs writing one folder would corrupt each other's parts."""
-    import fcntl  # noqa: PLC0415 - POSIX only, like the rest of the run's file handling
-
-    with open(out / LOCK_FILE, "w") as handle:
-        try:
-            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            raise ConfigError(f"{out}: another mvhmr-logs process is writing there") from None
+    with held_exclusively(out / LOCK_FILE, f"{out}: another mvhmr-logs process is writing there"):
         yield
 
 

@@ -30,11 +30,8 @@ def fix_swaps_by_shape(
     mirrors (one view of it or both) against the detector's labels costs
     ``shape_margin_m``: a gait's mirror image is nearly the same body
     (the left leg forward becomes the right one forward), so a small
-    shape gain is noise. On the shared recording a view BlazePose
-    mirrored gains 0.10-0.14 m per pair with it; on a rendered gait
-    (``mvhmr-logs demo``, BlazePose right in every view) a labelling
-    mirroring two views won by about 0.01 m per pair, and the history then
-    carried every view mirrored.
+    shape gain is noise (what a mirrored view gains, measured:
+    docs/notes/code-figures.md).
     """
     views = [v for v, p in picks.items() if p.world_landmarks_m is not None]
     if len(views) < 2 or len(views) > 9:

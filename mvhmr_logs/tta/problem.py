@@ -196,9 +196,9 @@ class TTAProblem:
         whatever each camera's distance and resolution, as in the triangulation
         (``geometry/triangulation.py``): a detector's errors grow with the person's size in the image.
 
-        Why not every camera's pixel alike: on the shared recording a pixel least-squares triangulation
-        predicts held-out cameras worse than the metre one (mean 11.02 against 10.91 px); for the tracks
-        the two weightings are within the run-to-run noise (tools/heldout_camera.py).
+        Why not every camera's pixel alike: a pixel least-squares triangulation predicts held-out
+        cameras slightly worse than the metre one, and for the tracks the two are within the
+        run-to-run noise (docs/notes/code-figures.md).
         """
         b = self.batch
         depth = (b.R_world_to_cam @ root[:, None, :, None])[..., 0][..., 2] + b.t_world_to_cam[..., 2]
