@@ -134,3 +134,34 @@ def write_scene(
                 order = annotated[::-1] if i % 2 else annotated
                 writer.write_annotations(name, np.stack(order) if people > 1 else order[0], t, layout=LAYOUT)
     return truth
+
+
+# What may differ between runs on different numbers of torch threads (summation order): floats, to 1e-5.
+COLUMNS_EXACT = (
+    "frame_index", "timestamp_ns", "person_id", "views", "body_model", "frame_of_reference", "tta_steps"
+)
+
+
+def assert_same_tracks_up_to_threads(a_dir: Path, b_dir: Path) -> None:
+    """The two runs' ``tracks.parquet`` hold the same rows: ids, frames and labels exactly, every float
+    within 1e-5 (m, rad: what a different torch thread count changes); ``traces.parquet`` as many rows."""
+    import pyarrow.parquet as pq
+
+    a, b = pq.read_table(a_dir / "tracks.parquet"), pq.read_table(b_dir / "tracks.parquet")
+    assert a.schema.equals(b.schema, check_metadata=False)
+    assert a.num_rows == b.num_rows > 0
+    for name in a.schema.names:
+        if name in COLUMNS_EXACT:
+            assert a.column(name).to_pylist() == b.column(name).to_pylist(), name
+        else:
+            np.testing.assert_allclose(_flat(a.column(name)), _flat(b.column(name)), atol=1e-5, err_msg=name)
+    ta, tb = pq.read_table(a_dir / "traces.parquet"), pq.read_table(b_dir / "traces.parquet")
+    assert ta.num_rows == tb.num_rows > 0
+
+
+def _flat(column) -> np.ndarray:
+    import pyarrow.compute as pc
+
+    while hasattr(column.type, "value_type"):
+        column = pc.list_flatten(column)
+    return np.asarray(column.to_numpy(zero_copy_only=False), dtype=float)

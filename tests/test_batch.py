@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pyarrow.parquet as pq
 import pytest
-from pipeline_scene import STEPS, scene_options, write_scene
+from pipeline_scene import STEPS, assert_same_tracks_up_to_threads, scene_options, write_scene
 from typer.testing import CliRunner
 
 import mvhmr_logs.body as body_room
@@ -153,5 +153,6 @@ def test_two_workers_spread_the_recordings(scenes, tmp_path) -> None:
     report = run_batch([folder], {**FLAG_VALUES, "workers": 2, "worker_threads": 1}, process)
     assert _statuses(folder) == {"a_walk.mcap": "done", "broken.mcap": "failed", "b_walk.mcap": "done"}
     assert "broken.mcap" in report.files[1]["error"]
-    _same_tracks(folder / "a_walk.mvhmr", scenes[1] / "a_walk")
-    _same_tracks(folder / "trial2" / "b_walk.mvhmr", scenes[1] / "b_walk")
+    # each worker runs torch on one thread, the runs alone on the default: the same up to summation order
+    assert_same_tracks_up_to_threads(folder / "a_walk.mvhmr", scenes[1] / "a_walk")
+    assert_same_tracks_up_to_threads(folder / "trial2" / "b_walk.mvhmr", scenes[1] / "b_walk")

@@ -7,10 +7,9 @@ import dataclasses
 import shutil
 from pathlib import Path
 
-import numpy as np
 import pyarrow.parquet as pq
 import pytest
-from pipeline_scene import FRAMES, scene_options, write_scene
+from pipeline_scene import FRAMES, assert_same_tracks_up_to_threads, scene_options, write_scene
 
 from mvhmr_logs.distributed import process, run_distributed, split_plan
 from mvhmr_logs.distributed.runner import absolute_paths
@@ -69,15 +68,6 @@ def test_bad_worker_settings_are_refused() -> None:
 
 
 # ---- whole runs ---------------------------------------------------------------------------------
-COLUMNS_EXACT = (
-    "frame_index",
-    "timestamp_ns",
-    "person_id",
-    "views",
-    "body_model",
-    "frame_of_reference",
-    "tta_steps",
-)
 
 
 @pytest.fixture(scope="module")
@@ -100,31 +90,12 @@ def one_process(scene, tmp_path_factory):
     return out
 
 
-def _assert_same_tracks(a_dir, b_dir) -> None:
-    a, b = pq.read_table(a_dir / "tracks.parquet"), pq.read_table(b_dir / "tracks.parquet")
-    assert a.schema.equals(b.schema, check_metadata=False)
-    assert a.num_rows == b.num_rows > 0
-    for name in a.schema.names:
-        if name in COLUMNS_EXACT:
-            assert a.column(name).to_pylist() == b.column(name).to_pylist(), name
-        else:
-            np.testing.assert_allclose(_flat(a.column(name)), _flat(b.column(name)), atol=1e-5, err_msg=name)
-    ta, tb = pq.read_table(a_dir / "traces.parquet"), pq.read_table(b_dir / "traces.parquet")
-    assert ta.num_rows == tb.num_rows > 0
-
-
-def _flat(column) -> np.ndarray:
-    import pyarrow.compute as pc
-
-    while hasattr(column.type, "value_type"):
-        column = pc.list_flatten(column)
-    return np.asarray(column.to_numpy(zero_copy_only=False), dtype=float)
 
 
 @pytest.mark.slow
 def test_two_worker_processes_give_the_tracks_of_one(scene, one_process, tmp_path) -> None:
     result = process(_options(scene, tmp_path, workers=2, worker_threads=1))
-    _assert_same_tracks(one_process, tmp_path)
+    assert_same_tracks_up_to_threads(one_process, tmp_path)
     assert result.run["framesets"]["read"] == FRAMES and result.run["workers"] == 2
     assert result.run["rows"] == pq.read_table(one_process / "tracks.parquet").num_rows
     assert not (tmp_path / "tracks.parts").exists()
@@ -145,7 +116,7 @@ def test_a_run_with_holes_resumes_around_its_finished_chunks(scene, one_process,
             shutil.copy(one_process / name / part, tmp_path / name / part)
     result = process(_options(scene, tmp_path, workers=workers, worker_threads=1))
     assert result.resumed_after_frame == 3
-    _assert_same_tracks(one_process, tmp_path)
+    assert_same_tracks_up_to_threads(one_process, tmp_path)
     assert result.run["framesets"]["read"] == FRAMES
 
 
@@ -157,7 +128,7 @@ def test_ray_workers_give_the_tracks_of_one(scene, one_process, tmp_path) -> Non
         process(_options(scene, tmp_path, workers=2, worker_threads=1, executor="ray"))
     finally:
         ray.shutdown()
-    _assert_same_tracks(one_process, tmp_path)
+    assert_same_tracks_up_to_threads(one_process, tmp_path)
 
 
 def _work_failing_on_frame_3(options: ProcessOptions, share: list[tuple[int, int]], handed: object) -> list:

@@ -28,6 +28,7 @@ from mvhmr_logs.distributed.batch_progress import BatchProgress
 from mvhmr_logs.distributed.shared_models import SharedModels
 from mvhmr_logs.errors import MvhmrError, writing_to
 from mvhmr_logs.export.outdir import held_exclusively, prepare_output_dir
+from mvhmr_logs.pipeline.outputs import LOCK_FILE, LOG_FILE
 from mvhmr_logs.settings import ProcessOptions
 
 BATCH_FILE = "batch.json"
@@ -104,10 +105,13 @@ def _failed(entry: dict[str, Any], job: BatchJob, error: BaseException) -> None:
 
 
 def _drop_if_empty(output: Path) -> None:
-    """A failed recording's output folder, when its run left nothing in it but its lock."""
+    """A failed recording's output folder, when its run left nothing in it but its lock and its log
+    (the error is in ``batch.json``)."""
+    left = {LOCK_FILE, LOG_FILE}
     try:
-        if output.is_dir() and {p.name for p in output.iterdir()} <= {".lock"}:
-            (output / ".lock").unlink(missing_ok=True)
+        if output.is_dir() and {p.name for p in output.iterdir()} <= left:
+            for name in left:
+                (output / name).unlink(missing_ok=True)
             output.rmdir()
     except OSError:
         pass  # someone else's files, or already gone: left as they are

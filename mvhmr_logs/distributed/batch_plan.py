@@ -10,7 +10,6 @@ merged key by key).
 from __future__ import annotations
 
 import os
-import tomllib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -21,9 +20,6 @@ from mvhmr_logs.settings import ProcessOptions, load_options
 
 FOLDER_CONFIG = "mvhmr.toml"
 OUTPUT_SUFFIX = ".mvhmr"
-# the spellings a config file may use for these settings (as load_options reads them)
-_ALIASES = {"start": "start_s", "end": "end_s", "out": "out_dir", "output": "out_dir",
-            "subject_height": "subject_height_m"}
 
 
 @dataclass(frozen=True)
@@ -99,42 +95,7 @@ def job_options(
     ``flags`` (those not None; ``out_dir`` is the job's own folder). Each file is checked alone first,
     so a bad key or value is refused naming its file."""
     layers = ([Path(config_file)] if config_file is not None else []) + list(job.configs)
-    values: dict[str, Any] = {}
-    tta: dict[str, Any] = {}
     for layer in layers:
         load_options(job.path, {}, layer)  # its own errors, naming it
-        process, layer_tta = _read_layer(layer)
-        values.update(process)
-        tta = _merged(tta, layer_tta)
-    if tta:
-        values["tta"] = tta
-    values.pop("out_dir", None)  # each recording has its own output folder in a batch
-    values.update({k: v for k, v in flags.items() if v is not None})
-    values["out_dir"] = job.output
-    if layers:
-        values["config_file"] = layers[-1]
-    return load_options(job.path, values, None)
-
-
-def _read_layer(path: Path) -> tuple[dict[str, Any], dict[str, Any]]:
-    """A config file's process settings (by field name) and its ``[tta]`` table (already checked
-    readable and valid by ``load_options``)."""
-    data = tomllib.loads(path.read_text())
-    tta = data.pop("tta", None) or {}
-    data = data.get("process", data)
-    process = {}
-    for key, value in data.items():
-        name = key.replace("-", "_")
-        process[_ALIASES.get(name, name)] = value
-    return process, dict(tta)
-
-
-def _merged(base: Mapping[str, Any], over: Mapping[str, Any]) -> dict[str, Any]:
-    """``over`` on top of ``base``, tables merged key by key (``[tta.weights]``)."""
-    out = dict(base)
-    for key, value in over.items():
-        if isinstance(value, Mapping) and isinstance(out.get(key), Mapping):
-            out[key] = _merged(out[key], value)
-        else:
-            out[key] = value
-    return out
+    given = {k: v for k, v in flags.items() if v is not None}
+    return load_options(job.path, {**given, "out_dir": job.output}, layers)

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import tomllib
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -61,27 +61,49 @@ def file_settings(path: Path) -> dict[str, Any]:
     return values
 
 
+ConfigFiles = Path | str | Sequence[Path | str] | None
+
+
 def load_options(
-    input_path: Path | str, flags: Mapping[str, Any], config_file: Path | str | None = None
+    input_path: Path | str, flags: Mapping[str, Any], config_file: ConfigFiles = None
 ) -> ProcessOptions:
-    """Defaults ← ``config_file`` (``file_settings``) ← ``flags`` (field name → value; None: not
-    given), checked once (``ProcessOptions``). A bad value from the file names the file, flag and key."""
+    """Defaults ← ``config_file`` (``file_settings``; several: each in turn, later ones win, their
+    ``[tta]`` tables merged key by key) ← ``flags`` (field name → value; None: not given), checked once
+    (``ProcessOptions``). A bad value from a file names the file, flag and key."""
+    if config_file is None:
+        files: Sequence[Path | str] = []
+    else:
+        files = [config_file] if isinstance(config_file, str | Path) else config_file
     values: dict[str, Any] = {}
-    if config_file is not None:
-        values = file_settings(Path(config_file))
-        values["config_file"] = Path(config_file)
-    from_file = set(values)
+    origin: dict[str, Path] = {}  # field name → the file its value came from
+    for file in map(Path, files):
+        for name, value in file_settings(file).items():
+            values[name] = merged_tables(values[name], value) if name == "tta" and name in values else value
+            origin[name] = file
+    if files:
+        values["config_file"] = Path(files[-1])
     unknown = set(flags) - set(settings_of(ProcessOptions))
     if unknown:  # a caller's mistake, not a user's
         raise TypeError(f"not settings of ProcessOptions: {', '.join(sorted(unknown))}")
     for name, value in flags.items():
         if value is not None:
             values[name] = value
-            from_file.discard(name)
+            origin.pop(name, None)
     try:
         return ProcessOptions(input=Path(input_path), **values)
     except SettingError as error:
-        if error.name not in from_file:
+        if error.name not in origin:
             raise
         key = toml_key(error.name, settings_of(ProcessOptions)[error.name])
-        raise ConfigError(f"{config_file}: {error} (key {key!r})") from None
+        raise ConfigError(f"{origin[error.name]}: {error} (key {key!r})") from None
+
+
+def merged_tables(base: Mapping[str, Any], over: Mapping[str, Any]) -> dict[str, Any]:
+    """``over`` on top of ``base``, tables merged key by key (``[tta.weights]``)."""
+    out = dict(base)
+    for key, value in over.items():
+        if isinstance(value, Mapping) and isinstance(out.get(key), Mapping):
+            out[key] = merged_tables(out[key], value)
+        else:
+            out[key] = value
+    return out
