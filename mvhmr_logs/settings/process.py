@@ -77,7 +77,7 @@ class ProcessOptions:
         1, "run.rrd shows every N-th frame set; the tracks keep all.", flag="--rrd-every", minimum=1,
         result=False)
     overwrite: bool = setting(False, "Start again instead of resuming.", flag="--overwrite", result=False)
-    quiet: bool = setting(False, "No progress output.", flag="--quiet", result=False)
+    quiet: bool = setting(False, "Warnings only: no progress bar, no messages.", flag="--quiet", result=False)
     keep_parts: bool = setting(
         False, "Keep the per-chunk parts of tracks.parquet, traces.parquet and run.rrd after merging.",
         flag="--keep-parts", result=False)
