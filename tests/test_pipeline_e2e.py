@@ -195,8 +195,8 @@ def test_config_file_and_flags(tmp_path) -> None:
     opts = load_options(tmp_path / "x.mcap", {"steps": 7, "every": None}, cfg)
     assert opts.steps == 7 and opts.batch_frames == 3 and opts.cameras == ("cam01", "cam02")
     assert opts.rrd_images == "none" and opts.every == 1
-    # BlazePose's flip test: by default with one person, not with several, nor with other detectors
-    assert opts.uses_flip_test() and not load_options(tmp_path / "x.mcap", {"max_people": 2}).uses_flip_test()
+    # BlazePose's flip test: by default however many people, not with other detectors
+    assert opts.uses_flip_test() and load_options(tmp_path / "x.mcap", {"max_people": 2}).uses_flip_test()
     assert not load_options(tmp_path / "x.mcap", {"detector": "log"}).uses_flip_test()
     cfg.write_text("flip-test = true\nmax-people = 2\n")
     assert load_options(tmp_path / "x.mcap", {}, cfg).uses_flip_test()

@@ -1,5 +1,6 @@
-"""End to end with two people (``--max-people 2``): a row per person and frame set, ids that follow
-the people, each body where its person is, and the ids kept over a resume."""
+"""End to end with two people (``--max-people 2``, and the default ``auto``): a row per person and frame
+set, ids that follow the people, each body where its person is, and the ids kept over a resume; with
+``--max-people 1`` one person's rows, the same person all along."""
 
 from __future__ import annotations
 
@@ -75,6 +76,22 @@ def test_a_row_per_person_and_frame_set_each_on_its_person(run, scene) -> None:
     assert sorted(len(s) for s in person_of_id.values()) == [1, 1]
     assert person_of_id[0] != person_of_id[1]
     assert run.run["framesets"]["used"] == len(used) and run.run["rows"] == 2 * len(used)
+
+
+def test_people_first_by_default_and_one_person_kept_with_max_people_1(run, scene, tmp_path) -> None:
+    path, truth = scene
+    auto = process(scene_options(path, tmp_path / "auto", tta=NO_LANDMARKS))  # no --max-people
+    both = pq.read_table(run.out_dir / "tracks.parquet").to_pylist()
+    rows = pq.read_table(auto.out_dir / "tracks.parquet").to_pylist()
+    ids = [(r["frame_index"], r["person_id"]) for r in rows]
+    assert ids == [(r["frame_index"], r["person_id"]) for r in both]
+    one = process(scene_options(path, tmp_path / "one", max_people=1, tta=NO_LANDMARKS))
+    rows = pq.read_table(one.out_dir / "tracks.parquet").to_pylist()
+    used = [f for f in range(FRAMES) if f not in (NO_PERSON, ONE_VIEW)]
+    assert [r["frame_index"] for r in rows] == used and len({r["person_id"] for r in rows}) == 1
+    assert len({_true_person(r, truth)[0] for r in rows}) == 1  # the same person all along, never a mix
+    assert all(_true_person(r, truth)[1] < MAX_MEDIAN_REPROJECTION_PX for r in rows)
+    assert one.run["subject_switches"] == []
 
 
 def test_rrd_holds_both_bodies_and_both_loss_traces(run) -> None:

@@ -129,7 +129,7 @@ def run_one(
     elif read:
         row["coverage"] = round(len({r["frame_index"] for r in tracks}) / read, 3)
     cameras = run.get("ingest", {}).get("cameras", {})
-    if heldout and row["people"] == 1 and len(cameras) >= HELDOUT_MIN_CAMERAS:
+    if heldout and len(cameras) >= HELDOUT_MIN_CAMERAS:
         row["heldout_gap_px"] = _heldout(path, out / "heldout", heldout_every)
     return row
 

@@ -3,15 +3,17 @@
 For each camera C of a calibrated recording in turn:
 
 1. ``process`` the recording with the other cameras only (``--cameras``);
-2. project the tracked world COCO joints into C (its K, distortion, R, t);
-3. compare with C's own detections (the detector + subject selection run on
-   all cameras once, the same as ``process`` does), keypoints with confidence
-   >= 0.5, COCO joints named in the detector's layout;
-4. beside it, triangulate the other cameras' detections of the same joints by
-   DLT (confidence-weighted, undistorted pixels) and project those into C.
+2. for every person in view (the detector and the people tracker run on all
+   cameras once, as ``process`` runs them), triangulate the other cameras'
+   detections of that person's COCO joints by DLT (confidence-weighted,
+   undistorted pixels): the baseline, and what says which track row is theirs
+   (the row whose joints lie within 0.3 m of it, median);
+3. project that row's world COCO joints and the DLT points into C (its K,
+   distortion, R, t) and compare both with C's own detections of the person,
+   keypoints with confidence >= 0.5, COCO joints named in the detector's layout.
 
-Reports, per held-out camera, the median over frame sets of the per-frame-set
-median pixel error, for both, and how many frame sets got a track row; then the
+Reports, per held-out camera, the median over people and frame sets of the
+per-frame-set median pixel error, for both, and how many frame sets got a track row; then the
 same over the 12 body joints only (shoulders to ankles, no face points), and
 per joint the median error over all held-out cameras and frame sets.
 
@@ -58,33 +60,36 @@ from mvhmr_logs.export.views import point_errors, project_into
 from mvhmr_logs.geometry.triangulation import triangulate_keypoints
 from mvhmr_logs.ingest import IngestOptions, open_recording
 from mvhmr_logs.pipeline import process
-from mvhmr_logs.settings import load_options
-from mvhmr_logs.track.selection import SubjectSelector
+from mvhmr_logs.settings import ProcessOptions, load_options
+from mvhmr_logs.track.trackers import make_tracker
 from mvhmr_logs.tta.landmarks import FACE_POINTS
 
 MIN_CONFIDENCE = 0.5
+SAME_PERSON_M = 0.3  # a track row is a person's when its joints are this close to their triangulation
 GAP_BLOCK = 10  # frame sets per resampled run: 1/6 s at 60 fps, over which a fit's error barely changes
 
 
 def detections_all_views(
-    path: Path, detector_name: str, end_s: float | None, every: int = 1, flip_test: bool = False
+    path: Path, options: ProcessOptions, end_s: float | None, every: int = 1
 ) -> tuple[dict, dict, str]:
-    """frame_index → camera → (K, 3) subject keypoints; the cameras; the layout."""
+    """frame_index → person id → camera → (K, 3) that person's keypoints (everyone in view told
+    apart on all cameras, as ``process`` tells them apart); the cameras; the layout."""
     rec = open_recording(path, IngestOptions(end_s=end_s, every=every))
-    detector = make_detector(detector_name, recording=path, flip_test=flip_test)
-    selector = None
-    out: dict[int, dict[str, np.ndarray]] = {}
+    detector = make_detector(
+        options.detector,
+        recording=path,
+        flip_test=options.uses_flip_test(),
+        max_people=options.people_per_view,
+    )
+    tracker = make_tracker(None, posed=True, up_to=options.people_per_view)
+    out: dict[int, dict[int, dict[str, np.ndarray]]] = {}
     layout = ""
     for fs in rec.iter_framesets():
         det = detector.detect(fs)
-        if selector is None:
-            layout = next((p[0].layout for p in det.per_camera.values() if p), "")
-            if not layout:
-                continue
-            selector = SubjectSelector(get_layout(layout).names)
-        det = selector.update(det, rec.cameras)
+        layout = layout or next((p[0].layout for p in det.per_camera.values() if p), "")
         out[fs.frame_index] = {
-            c: np.asarray(det.subject(c).keypoints) for c in det.per_camera if det.subject(c) is not None
+            pid: {c: np.asarray(d.subject(c).keypoints) for c in d.per_camera if d.subject(c) is not None}
+            for pid, d in tracker.update(det, rec.cameras).items()
         }
     return out, dict(rec.cameras), layout
 
@@ -96,12 +101,27 @@ def coco_from(layout: str) -> tuple[list[int], list[int]]:
     return [a for a, _ in pairs], [b for _, b in pairs]
 
 
-def dlt_into(held: str, cameras: dict, views: dict[str, np.ndarray], det_idx: list[int]) -> np.ndarray | None:
-    """Triangulate the non-held-out views' keypoints (subset ``det_idx``), project into ``held``."""
+def dlt_without(
+    held: str, cameras: dict, views: dict[str, np.ndarray], det_idx: list[int]
+) -> np.ndarray | None:
+    """The non-held-out views' keypoints (subset ``det_idx``) triangulated: (J, 3) world metres, NaN
+    where too few views; None with fewer than two such views."""
     others = {c: v[det_idx] for c, v in views.items() if c != held and cameras[c].has_extrinsics}
     if len(others) < 2:
         return None
-    return project_into(cameras[held], triangulate_keypoints(cameras, others, MIN_CONFIDENCE), "world")
+    return triangulate_keypoints(cameras, others, MIN_CONFIDENCE)
+
+
+def same_person_row(rows: list[dict], points3d: np.ndarray, joint_idx: list[int]) -> dict | None:
+    """Of one frame set's track rows, the one whose joints lie nearest ``points3d`` (the person's
+    triangulation from the other views; median distance, metres), if within ``SAME_PERSON_M``."""
+    best, best_m = None, SAME_PERSON_M
+    for row in rows:
+        joints = np.asarray(row["joints3d"])[joint_idx]
+        distance = np.linalg.norm(joints - points3d, axis=1)
+        if np.isfinite(distance).any() and (m := float(np.nanmedian(distance))) < best_m:
+            best, best_m = row, m
+    return best
 
 
 def main() -> None:
@@ -129,13 +149,12 @@ def main() -> None:
     args = parser.parse_args()
 
     # the held-out camera's detections are made as the runs make theirs
-    flip_test = load_options(
+    settings = load_options(
         args.recording, {"detector": args.detector, "flip_test": args.flip_test}, args.config
-    ).uses_flip_test()
-    t0 = time.perf_counter()
-    dets, cameras, layout = detections_all_views(
-        args.recording, args.detector, args.end, args.every, flip_test
     )
+    flip_test = settings.uses_flip_test()
+    t0 = time.perf_counter()
+    dets, cameras, layout = detections_all_views(args.recording, settings, args.end, args.every)
     det_idx, coco_idx = coco_from(layout)
     print(
         f"detections: {len(dets)} frame sets, layout {layout}, {len(det_idx)} COCO joints compared "
@@ -176,24 +195,26 @@ def main() -> None:
         names = json.loads(tracks.schema.metadata[b"joint_names"])
         joint_idx = [names.index(COCO17[i]) for i in coco_idx]
         ours, dlt, ours_body, dlt_body = [], [], [], []
-        paired: list[tuple[float, float]] = []  # (tracks, DLT) per frame set both cover: all joints
+        paired: list[tuple[float, float]] = []  # (tracks, DLT) per person and frame set both cover
         paired_body: list[tuple[float, float]] = []
-        rows = {r["frame_index"]: r for r in tracks.to_pylist()}
-        for frame, views in dets.items():
-            observed = views.get(held)
-            if observed is None:
-                continue
-            observed = observed[det_idx]
-            mine = _collect(
-                _tracks_into(held, cameras, rows, frame, joint_idx),
-                observed,
-                body_mask,
-                ours,
-                ours_body,
-                per_joint_ours,
-            )
-            uv = dlt_into(held, cameras, views, det_idx)
-            if uv is not None:
+        rows = _rows_by_frame(tracks.to_pylist())
+        for frame, people in dets.items():
+            for views in people.values():
+                observed = views.get(held)
+                points = dlt_without(held, cameras, views, det_idx)
+                if observed is None or points is None:
+                    continue
+                observed = observed[det_idx]
+                row = same_person_row(rows.get(frame, []), points, joint_idx)
+                mine = _collect(
+                    _tracks_into(held, cameras, row, joint_idx),
+                    observed,
+                    body_mask,
+                    ours,
+                    ours_body,
+                    per_joint_ours,
+                )
+                uv = project_into(cameras[held], points, "world")
                 theirs = _collect(uv, observed, body_mask, dlt, dlt_body, per_joint_dlt)
                 for pairs, x, y in ((paired, mine[0], theirs[0]), (paired_body, mine[1], theirs[1])):
                     if np.isfinite(x) and np.isfinite(y):
@@ -202,19 +223,22 @@ def main() -> None:
             smoothed, _ = smooth_tracks_file(
                 out / "tracks.parquet", out / "tracks.smoothed.parquet", cutoff_hz=args.smooth_hz
             )
-            smoothed_rows = {r["frame_index"]: r for r in pq.read_table(smoothed).to_pylist()}
+            smoothed_rows = _rows_by_frame(pq.read_table(smoothed).to_pylist())
             ours_smoothed: list[float] = []
-            for frame, views in dets.items():
-                if views.get(held) is not None:
-                    uv = _tracks_into(held, cameras, smoothed_rows, frame, joint_idx)
-                    _collect(uv, views[held][det_idx], body_mask, ours_smoothed, [], [])
-        n_sets = sum(1 for v in dets.values() if any(c != held for c in v))
+            for frame, people in dets.items():
+                for views in people.values():
+                    points = dlt_without(held, cameras, views, det_idx)
+                    if views.get(held) is not None and points is not None:
+                        row = same_person_row(smoothed_rows.get(frame, []), points, joint_idx)
+                        uv = _tracks_into(held, cameras, row, joint_idx)
+                        _collect(uv, views[held][det_idx], body_mask, ours_smoothed, [], [])
+        n_sets = sum(1 for people in dets.values() if any(c != held for v in people.values() for c in v))
         table[held] = {
             "tracks_median_px": round(float(np.median(ours)), 2) if ours else None,
             "dlt_median_px": round(float(np.median(dlt)), 2) if dlt else None,
             "framesets_compared_tracks": len(ours),
             "framesets_compared_dlt": len(dlt),
-            "track_rows": len(rows),
+            "track_rows": sum(len(r) for r in rows.values()),
             "framesets": n_sets,
             "process_s": round(time.perf_counter() - t1, 1),
             "gap_px": _gap(paired),
@@ -256,13 +280,19 @@ def main() -> None:
     print(json.dumps(summary))
 
 
-def _tracks_into(
-    held: str, cameras: dict, rows: dict[int, dict], frame: int, joint_idx: list[int]
-) -> np.ndarray | None:
-    """The track row of ``frame``'s world COCO joints projected into ``held`` (None: no row)."""
-    if frame not in rows:
+def _tracks_into(held: str, cameras: dict, row: dict | None, joint_idx: list[int]) -> np.ndarray | None:
+    """A track row's world COCO joints projected into ``held`` (None: no row)."""
+    if row is None:
         return None
-    return project_into(cameras[held], np.asarray(rows[frame]["joints3d"])[joint_idx], "world")
+    return project_into(cameras[held], np.asarray(row["joints3d"])[joint_idx], "world")
+
+
+def _rows_by_frame(rows: list[dict]) -> dict[int, list[dict]]:
+    """frame_index → that frame set's track rows (one per person)."""
+    out: dict[int, list[dict]] = {}
+    for row in rows:
+        out.setdefault(row["frame_index"], []).append(row)
+    return out
 
 
 def _collect(

@@ -52,7 +52,7 @@ class SharedModels:
 
         # what pipeline.stages.build_models builds it from, but the recording (only the log detector's)
         settings = {"models_dir": options.models_dir, "weights": options.detector_weights,
-                    "max_people": options.max_people, "flip_test": options.uses_flip_test()}
+                    "max_people": options.people_per_view, "flip_test": options.uses_flip_test()}
         key = (options.detector, *(str(v) for v in settings.values()))
         if key not in self._detectors:
             detector = make_detector(options.detector, recording=options.input, **settings)

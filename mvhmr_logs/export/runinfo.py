@@ -32,6 +32,10 @@ class RunStats:
     view_errors_px: dict[str, list[float]] = field(default_factory=dict)
     # camera → reason → how many times a person's view there was left out of the fit
     views_dropped: dict[str, Counter] = field(default_factory=dict)
+    # one subject's run: where the tracked person changed (frame_index, from and to person id)
+    subject_switches: list[dict[str, int]] = field(default_factory=list)
+    # no camera poses: frame sets with several people in a view (not told apart across views)
+    crowded_framesets: int = 0
 
     def skip(self, reason: str, n: int = 1) -> None:
         self.skipped[reason] += n
@@ -53,6 +57,8 @@ class RunStats:
             self.view_errors_px.setdefault(cam, []).extend(errs)
         for cam, reasons in other.views_dropped.items():
             self.views_dropped.setdefault(cam, Counter()).update(reasons)
+        self.subject_switches += other.subject_switches
+        self.crowded_framesets += other.crowded_framesets
 
     def to_json(self) -> dict[str, Any]:
         return {
@@ -63,6 +69,8 @@ class RunStats:
             "timings_s": {k: round(v, 4) for k, v in self.timings_s.items()},
             "view_errors_px": self.view_errors_px,
             "views_dropped": {c: dict(r) for c, r in sorted(self.views_dropped.items())},
+            "subject_switches": self.subject_switches,
+            "crowded_framesets": self.crowded_framesets,
         }
 
     @classmethod
@@ -75,6 +83,8 @@ class RunStats:
             timings_s=Counter(data.get("timings_s", {})),
             view_errors_px={k: list(v) for k, v in data.get("view_errors_px", {}).items()},
             views_dropped={k: Counter(v) for k, v in data.get("views_dropped", {}).items()},
+            subject_switches=[dict(s) for s in data.get("subject_switches", [])],
+            crowded_framesets=int(data.get("crowded_framesets", 0)),
         )
 
     def reprojection_summary(self) -> dict[str, dict[str, float]]:
@@ -121,9 +131,10 @@ def write_run_json(
         "seconds_per_frameset": round(total / stats.framesets_read, 4) if stats.framesets_read else None,
         "reprojection_error_px_per_view": stats.reprojection_summary(),
         "views_dropped": {c: dict(r) for c, r in sorted(stats.views_dropped.items())},
+        "subject_switches": stats.subject_switches,
         **(extra or {}),
     }
-    left_out = decode_warnings(stats.skipped)  # said where the run ends; run.json lists them too
+    left_out = decode_warnings(stats.skipped) + tracking_warnings(stats)  # said where the run ends too
     if left_out:
         data["warnings"] = [*data.get("warnings", []), *left_out]
     tmp = Path(path).with_suffix(".json.tmp")
@@ -131,3 +142,19 @@ def write_run_json(
         tmp.write_text(json.dumps(data, indent=2, default=str))
         os.replace(tmp, path)
     return data
+
+
+def tracking_warnings(stats: RunStats) -> list[str]:
+    """One line per change of the tracked subject, and one if people could not be told apart."""
+    out = [
+        f"frame {s['frame_index']}: the subject (person {s['from']}) was lost; person {s['to']} is "
+        "followed from here"
+        for s in stats.subject_switches
+    ]
+    if stats.crowded_framesets:
+        out.append(
+            f"{stats.crowded_framesets} frame set(s) had several people in a view: without camera poses "
+            "they are not told apart across views, and each view follows one person over time "
+            "(recorded extrinsics or --mode self-calibrated tell them apart)"
+        )
+    return out

@@ -27,10 +27,9 @@ from mvhmr_logs.errors import ConfigError, InputError
 from mvhmr_logs.export.runinfo import RunStats
 from mvhmr_logs.ingest import IngestOptions, open_recording
 from mvhmr_logs.pipeline.optional import optional_stage
-from mvhmr_logs.pipeline.stages import Models, Pipeline, Timer, sees_subject
+from mvhmr_logs.pipeline.stages import Models, Pipeline, Timer, run_tracker, sees_subject
 from mvhmr_logs.settings import ProcessOptions
 from mvhmr_logs.track.base import Sample
-from mvhmr_logs.track.trackers import make_tracker
 from mvhmr_logs.tta.landmarks import (
     FACE_POINTS,
     POINT_SCOPES,
@@ -160,7 +159,7 @@ def recover_poses(
     keep = [i for i, n in enumerate(names) if n not in FACE_POINTS]  # view-dependent guesses
     kept = [names[i] for i in keep]
     segments = [(kept.index(a), kept.index(b)) for a, b in RIG_SEGMENTS if a in kept and b in kept]
-    tracker = make_tracker(options.max_people)
+    tracker = run_tracker(options, "self-calibrated")
     sample = Sample(raw, names, keep)
     confidence = models.tta_config.confidence_threshold
     rig, lengths = None, None

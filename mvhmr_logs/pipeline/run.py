@@ -27,7 +27,7 @@ from mvhmr_logs.export.chunked import ChunkRecord, chunk_predecessors, plan_chun
 from mvhmr_logs.export.outdir import prepare_output_dir
 from mvhmr_logs.export.parquet import finite_rows
 from mvhmr_logs.export.rrd import APPLICATION_ID
-from mvhmr_logs.export.runinfo import RunStats, write_run_json
+from mvhmr_logs.export.runinfo import RunStats, tracking_warnings, write_run_json
 from mvhmr_logs.ingest.bad_frames import decode_warnings
 from mvhmr_logs.pipeline.calibration import (
     Setup,
@@ -44,10 +44,11 @@ from mvhmr_logs.pipeline.stages import (
     PEOPLE_KEY,
     Pipeline,
     Timer,
+    run_tracker,
 )
 from mvhmr_logs.pipeline.visuals import log_chunk, log_stitched_people
 from mvhmr_logs.settings import ProcessOptions
-from mvhmr_logs.track.trackers import make_tracker, stitching_info
+from mvhmr_logs.track.trackers import stitching_info
 from mvhmr_logs.types import FrameSet
 
 log = logging.getLogger(__name__)
@@ -99,7 +100,7 @@ def _calibrate(
 
 def _stages(run: Run, setup: Setup) -> Pipeline:
     assert run.models is not None
-    tracker = make_tracker(run.options.max_people)
+    tracker = run_tracker(run.options, setup.stage_mode)
     return Pipeline(
         run.options, setup.cameras, setup.stage_mode, run.device, run.models, tracker, setup.frame_label
     )
@@ -383,7 +384,8 @@ def _finish(run: Run, totals: RunStats, progress: Progress | None) -> None:
     rrd.finish(keep_parts=run.options.keep_parts)
     if progress is not None:
         progress.stop()
-    for warning in [*run.rec.warnings, *decode_warnings(totals.skipped)]:  # e.g. where a truncated file ends
+    said = [*run.rec.warnings, *decode_warnings(totals.skipped), *tracking_warnings(totals)]
+    for warning in said:  # e.g. where a truncated file ends
         log.warning(warning)
     if len(tracks.nan_report):
         log.warning(tracks.nan_report.summary())

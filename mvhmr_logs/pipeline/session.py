@@ -19,9 +19,8 @@ from mvhmr_logs.export.rrd import RrdWriter, frame_name
 from mvhmr_logs.ingest import IngestOptions, open_recording
 from mvhmr_logs.ingest.recording import Recording
 from mvhmr_logs.pipeline.calibration import Setup
-from mvhmr_logs.pipeline.stages import Models, Pipeline, build_models
+from mvhmr_logs.pipeline.stages import Models, Pipeline, build_models, run_tracker
 from mvhmr_logs.settings import ProcessOptions
-from mvhmr_logs.track.trackers import make_tracker
 from mvhmr_logs.types import CameraModel
 
 
@@ -104,7 +103,7 @@ def open_run(options: ProcessOptions, owner: bool, shared: Mapping[str, Any] | N
         body_pose_joint_names=body.body_pose_joint_names,
         shape_names=body.shape_names,
     )
-    several = make_tracker(options.max_people).several_people
+    several = run_tracker(options, mode).several_people
     tracks = TracksWriter(options.output_dir, metadata, consolidate=owner, several_people=several)
     tracks.check_resumable()
     return Run(options, ingest, rec, mode, device, cameras, models, tracks, owner)
@@ -117,7 +116,7 @@ def check_mode(options: ProcessOptions, mode: str) -> None:
             f"--subject-height gives a self-calibrated rig its scale, and {options.input} runs {mode}; "
             "drop it or use --mode self-calibrated"
         )
-    if options.max_people > 1 and mode == "calibration-free":
+    if (options.people_limit or 1) > 1 and mode == "calibration-free":
         raise ConfigError(
             f"--max-people {options.max_people}: telling people apart across views needs camera poses "
             f"(recorded, or --mode self-calibrated), and {options.input} runs {mode}; use --max-people 1"

@@ -117,7 +117,7 @@ def build_models(options: ProcessOptions, device: str, shared: Mapping[str, Any]
         options.detector,
         models_dir=options.models_dir,
         weights=options.detector_weights,
-        max_people=options.max_people,
+        max_people=options.people_per_view,
         recording=options.input,
         flip_test=options.uses_flip_test(),
     )
@@ -222,6 +222,9 @@ class Pipeline:
                 fs = _caching_images(source, decoded)
             with timer("detect"):
                 people = self.tracker.update(self.detector.detect(fs), self.cameras)
+            events = self.tracker.take_events()
+            stats.subject_switches += events.subject_switches
+            stats.crowded_framesets += events.crowded_framesets
             all_det[fs.frame_index] = people
             if want_images and self.options.in_rrd(fs.frame_index):
                 images[fs.frame_index] = {c: keep(fs.images[c].decode()) for c in fs.images}
@@ -411,4 +414,12 @@ def build_stages(
 ) -> Pipeline:
     """A run's stages with their own models and tracker, for ``cameras`` and ``mode`` as they are."""
     models = build_models(options, device)
-    return Pipeline(options, cameras, mode, device, models, make_tracker(options.max_people))
+    return Pipeline(options, cameras, mode, device, models, run_tracker(options, mode))
+
+
+def run_tracker(options: ProcessOptions, mode: str) -> Tracker[Any]:
+    """The tracker a run of ``mode`` follows its people with (``make_tracker``): everyone in view told
+    apart in 3D where the cameras are posed (every mode but ``calibration-free``)."""
+    return make_tracker(
+        options.people_limit, mode != "calibration-free", options.subject, options.people_per_view
+    )

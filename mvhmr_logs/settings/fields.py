@@ -27,7 +27,8 @@ class Setting:
     ``_`` for ``-``, else the field's name); ``choices``: the values allowed; ``minimum``: the least
     value allowed (numbers); ``bounds``: (low, high) inclusive; ``result``: whether it changes the
     tracks (recorded in ``ProcessOptions.config()``; a resume must agree on it); ``example``: a value
-    the TOML template shows, commented out, for a setting whose default is None."""
+    the TOML template shows, commented out, for a setting whose default is None; ``words``: values
+    allowed beside the type's own (``auto`` for a count), given on the command line as text."""
 
     help: str
     flag: tuple[str, ...] = ()
@@ -39,6 +40,7 @@ class Setting:
     result: bool = True
     example: Any = None
     aliases: tuple[str, ...] = ()
+    words: tuple[str, ...] = ()
 
     @property
     def long_flag(self) -> str | None:
@@ -85,11 +87,15 @@ def value_type(cls: type, name: str) -> tuple[type, bool]:
     return (typing.get_origin(hint) or hint), False
 
 
-def coerce(kind: type, value: Any) -> Any:
+def coerce(kind: type, value: Any, meta: Setting | None = None) -> Any:
     """A flag's or TOML value as the field holds it: paths as ``Path``, camera lists (a list, or
-    one comma-separated string) as a tuple of names. Other values are left for ``check_value``."""
+    one comma-separated string) as a tuple of names, the digits of a count that also takes words
+    (``--max-people 3``) as its number. Other values are left for ``check_value``."""
     if value is None:
         return None
+    if meta is not None and meta.words and kind is int and isinstance(value, str):
+        text = value.strip().lower()
+        return int(text) if text.isdigit() else text
     if kind is Path and isinstance(value, str | Path):
         return Path(value)
     if kind is tuple:
@@ -107,6 +113,8 @@ def check_value(name: str, meta: Setting, kind: type, optional: bool, value: Any
         if optional:
             return
         raise SettingError(name, meta, "must be given")
+    if value in meta.words:
+        return
     if kind is bool:
         if not isinstance(value, bool):
             raise SettingError(name, meta, f"must be true or false, got {value!r}")
@@ -114,6 +122,9 @@ def check_value(name: str, meta: Setting, kind: type, optional: bool, value: Any
     if kind in (int, float):
         if isinstance(value, bool) or not isinstance(value, int if kind is int else int | float):
             what = "an integer" if kind is int else "a number"
+            if meta.words:
+                words = meta.words[0] if len(meta.words) == 1 else f"one of {', '.join(meta.words)}"
+                what += f" or {words}"
             raise SettingError(name, meta, f"must be {what}, got {value!r}")
         if not math.isfinite(value):
             raise SettingError(name, meta, f"must be a finite number, got {value}")

@@ -30,7 +30,7 @@ def flag_parameters(cls: type) -> list[inspect.Parameter]:
         kind, _ = value_type(cls, name)
         default = cls.__dataclass_fields__[name].default
         option = typer.Option(None, *meta.flag, help=help_text(meta.help, default), show_default=False)
-        annotation = _ON_THE_COMMAND_LINE.get(kind, kind)
+        annotation = str if meta.words else _ON_THE_COMMAND_LINE.get(kind, kind)
         params.append(inspect.Parameter(name, inspect.Parameter.KEYWORD_ONLY, default=option,
                                         annotation=annotation))
     return params

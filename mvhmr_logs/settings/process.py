@@ -22,6 +22,8 @@ from mvhmr_logs.settings.fields import check_value, coerce, setting, settings_of
 MODES = ("auto", "calibrated", "calibration-free", "self-calibrated")
 RRD_IMAGES = ("none", "thumb", "full")
 EXECUTORS = ("processes", "ray")
+SUBJECT_RULES = ("visible", "largest", "central")
+AUTO_PEOPLE = 6  # people per view the detector looks for with --max-people auto or 1
 DEVICES_HELP = "auto (CUDA when available) | cpu | cuda (or cuda:N)."
 
 
@@ -57,12 +59,17 @@ class ProcessOptions:
         None, "SynthPose checkpoint folder.", flag="--detector-weights", example="synthpose/")
     models_dir: Path | None = setting(
         None, "Folder with the BlazePose model files.", flag="--models-dir", example="models/")
-    max_people: int = setting(
-        1, "People to track, each under its own person id (recorded or self-calibrated poses).",
-        flag="--max-people", minimum=1)
+    max_people: int | str = setting(
+        "auto", "auto (everyone seen by two posed views, each under their own person id) | N (at most "
+        "N; 1: one person, the same through the run, see --subject). Everyone in view is detected "
+        "and told apart in 3D first, whatever this says.", flag="--max-people", minimum=1, words=("auto",))
+    subject: int | str = setting(
+        "visible", "With --max-people 1, which person: visible (in the most views when first seen) | "
+        "largest (tallest in the images) | central (nearest the middle of the rig) | a person id of "
+        "an auto run.", flag="--subject", minimum=0, words=SUBJECT_RULES)
     flip_test: bool | None = setting(
-        None, "BlazePose reads each crop mirrored too and averages (2x its time; default: with one "
-        "person, not with --preset paper).", flag="--flip-test/--no-flip-test", example=True)
+        None, "BlazePose reads each crop mirrored too and averages (2x its time; default: on, not "
+        "with --preset paper).", flag="--flip-test/--no-flip-test", example=True)
     subject_height_m: float | None = setting(
         None, "The person's height (m): the scale of a self-calibrated rig.", flag="--subject-height",
         bounds=(0.5, 2.5), unit="metres", aliases=("subject_height_m",), example=1.75)
@@ -109,9 +116,12 @@ class ProcessOptions:
         run's TTA settings resolved (an unknown or invalid ``[tta]`` entry fails here, before any work)."""
         for name, meta in settings_of(ProcessOptions).items():
             kind, optional = value_type(ProcessOptions, name)
-            value = coerce(kind, getattr(self, name))
+            value = coerce(kind, getattr(self, name), meta)
             check_value(name, meta, kind, optional, value)
             object.__setattr__(self, name, value)
+        if self.subject != "visible" and self.people_limit != 1:
+            raise ConfigError(f"--subject chooses the one person of --max-people 1, not of --max-people "
+                              f"{self.max_people}")
         if self.flip_test and self.detector != "blazepose":
             raise ConfigError(f"--flip-test is for BlazePose's landmarks, not --detector {self.detector}")
         if not isinstance(self.tta, Mapping):
@@ -129,10 +139,21 @@ class ProcessOptions:
 
     def uses_flip_test(self) -> bool:
         """Whether BlazePose runs its flip test (``detect/blazepose.py``): as set, else (None) when it
-        tracks one person outside ``--preset paper``."""
+        runs outside ``--preset paper``."""
         if self.flip_test is not None:
             return self.flip_test
-        return self.detector == "blazepose" and self.max_people == 1 and self.preset != "paper"
+        return self.detector == "blazepose" and self.preset != "paper"
+
+    @property
+    def people_limit(self) -> int | None:
+        """``--max-people`` as a number; None for ``auto`` (everyone found)."""
+        return None if self.max_people == "auto" else int(self.max_people)
+
+    @property
+    def people_per_view(self) -> int:
+        """How many people the detector looks for in each view: everyone (up to ``AUTO_PEOPLE``, or
+        ``--max-people`` where larger) whatever is tracked, so that people are told apart first."""
+        return max(self.people_limit or 0, AUTO_PEOPLE)
 
     def in_rrd(self, frame_index: int) -> bool:
         """Whether run.rrd shows this frame set: every ``rrd_every``-th of those the run keeps

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, Generic, Protocol, TypeVar
 
 from mvhmr_logs.body.keypoints import get_layout
@@ -36,6 +36,16 @@ class Sample:
     raw: Sequence[tuple[FrameSet, Detections]]
     names: Sequence[str]
     keep: Sequence[int]
+
+
+@dataclass
+class TrackingEvents:
+    """What a tracker did since it was last asked that run.json reports: ``subject_switches`` (one
+    subject's run: frame_index, from and to person id) and ``crowded_framesets`` (frame sets with
+    several people in a view that could not be told apart, no camera poses)."""
+
+    subject_switches: list[dict[str, int]] = field(default_factory=list)
+    crowded_framesets: int = 0
 
 
 class Tracker(ABC, Generic[Inner]):
@@ -65,6 +75,10 @@ class Tracker(ABC, Generic[Inner]):
     def restore(self, state: Mapping[str, Any] | None) -> None:
         """Go on from ``state`` (what ``state`` gave), or start afresh with None."""
         self._inner, self._pending = None, state
+
+    def take_events(self) -> TrackingEvents:
+        """What happened since the last call that run.json reports (and forget it)."""
+        return TrackingEvents()
 
     def ids_final(self, segment: Mapping[str, Any]) -> bool:
         """Whether the ids given in tracking ``segment`` are the run's (else stitching renumbers them)."""

@@ -85,6 +85,16 @@ class PeopleTracker:
             found[pid] = self._alone(detections, picks)
         return dict(sorted(found.items()))
 
+    @property
+    def tracked_ids(self) -> set[int]:
+        """The ids of the people tracked now (seen recently enough to be followed)."""
+        return set(self._people)
+
+    def points_of(self, pid: int) -> np.ndarray | None:
+        """Person ``pid``'s last triangulated keypoints (K, 3), world metres, NaN where unseen."""
+        selector = self._people.get(pid)
+        return None if selector is None else selector.subject_points3d
+
     def state(self) -> dict[str, Any]:
         """The tracked people (each one's selector memory: last 3D keypoints, world metres, and last
         detection per view) and the next id: JSON-ready, for ``restore``."""
