@@ -144,3 +144,29 @@ def test_state_carries_the_ids_over_a_restart() -> None:
         a, b = straight.update(det, CAMERAS), resumed.update(det, CAMERAS)
         assert _who(a) == _who(b)
     assert sorted(_who(b)) == [0, 1, 2]
+
+
+def test_a_second_reading_inside_someone_in_every_view_is_no_newcomer() -> None:
+    # the detector's second "person" made of part of person 0's body (their lower half, shrunk towards
+    # its middle): two views agree on it, but in each it lies inside person 0's box
+    part = _points(0, 0)[:16] * np.array([0.6, 0.6, 0.5]) + np.array([0.0, 0.0, 0.2])
+    frame = _frame(0, _everyone([0]))
+    per_camera = {}
+    for camera, persons in frame.per_camera.items():
+        uv = np.tile(project(CAMERAS[camera], part), (3, 1))[:33]
+        box = np.concatenate([uv.min(axis=0), uv.max(axis=0)])
+        ghost = PersonDetection(box, np.column_stack([uv, np.full(33, 0.9)]), LAYOUT, 0.9, None, 9)
+        per_camera[camera] = (*persons, ghost)
+    found = PeopleTracker(NAMES, max_people=6).update(Detections(0, per_camera), CAMERAS)
+    assert list(_who(found).values()) == [0]
+
+
+def test_two_readings_sharing_a_head_coincide_and_a_twin_beside_does_not() -> None:
+    from mvhmr_logs.track.people import _coincides
+
+    person, twin = _points(0, 0), _points(3, 0)  # the twin: the same figure 0.3 m aside
+    chimera = np.concatenate([person[:11], _points(2, 0)[11:]])  # person 0's 11 face points, a body elsewhere
+    assert _coincides(chimera, [twin, person]) and _coincides(person, [chimera])
+    assert not _coincides(twin, [person, _points(2, 0)]) and not _coincides(None, [person])
+    unseen = np.where(np.arange(33)[:, None] < 11, np.nan, person)  # no face: the body alone decides
+    assert _coincides(unseen, [person]) and not _coincides(unseen, [chimera])

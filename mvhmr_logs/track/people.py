@@ -14,7 +14,10 @@
 2. *Newcomers.* While fewer than ``max_people`` are tracked, the detections left
    over are searched for a person that at least two calibrated views agree on
    (two-view triangulation residual, as the single-subject selector's first
-   frame); such a person gets the next unused id.
+   frame); such a person gets the next unused id, unless in every view they lie
+   mostly inside the box of someone found in this frame set, or a quarter of
+   their keypoints lie within 0.2 m of that person's (a detector's second reading
+   of part of someone's body: two heads are never in one place).
 3. *The lost.* A person unseen in two views for more than ``max_lost_frames``
    frame sets is dropped; if they come back, they come back under a new id.
 
@@ -27,7 +30,7 @@ the people, track/association.py and calib/rig.py).
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -38,6 +41,8 @@ from mvhmr_logs.types import CameraModel, Detections, PersonDetection
 
 MIN_VIEWS_NEW = 2  # calibrated views that must agree on a newcomer
 UNPAIRABLE = 1e6  # the assignment's cost for a pair outside the person's gate (such pairs are dropped)
+INSIDE_OTHER = 0.6  # a newcomer's box this much inside a found person's box, in every view: not a newcomer
+SAME_PLACE_M = 0.2  # a newcomer with a quarter of its keypoints this close to someone's: not a newcomer
 
 
 class PeopleTracker:
@@ -80,6 +85,10 @@ class PeopleTracker:
             _drop_taken(pool, picks)
             if sum(_calibrated(c, cameras) for c in picks) < MIN_VIEWS_NEW:
                 continue  # the lone pick is out of the pool: the next candidate's turn
+            if _within_others(picks, found.values()) or _coincides(
+                selector.subject_points3d, [self._people[p].subject_points3d for p in found]
+            ):
+                continue  # a second reading of someone found (part of their body): no one new
             pid, self._next_id = self._next_id, self._next_id + 1
             self._people[pid] = selector
             found[pid] = self._alone(detections, picks)
@@ -159,6 +168,41 @@ class PeopleTracker:
             frame_index=detections.frame_index,
             per_camera={c: ((picks[c],) if c in picks else ()) for c in detections.per_camera},
         )
+
+
+def _within_others(picks: Mapping[str, PersonDetection], others: Iterable[Detections]) -> bool:
+    """Whether every view's pick lies mostly (``INSIDE_OTHER`` of its box's area) inside the box of a
+    person already found in that view: a newcomer that no view sees apart from someone else."""
+    others = list(others)
+
+    def inside(camera: str, person: PersonDetection) -> bool:
+        boxes = [o.subject(camera).bbox_xyxy for o in others if o.subject(camera) is not None]
+        return any(_covered_share(person.bbox_xyxy, box) > INSIDE_OTHER for box in boxes)
+
+    return bool(picks) and all(inside(c, p) for c, p in picks.items())
+
+
+def _coincides(points3d: np.ndarray | None, others: Iterable[np.ndarray | None]) -> bool:
+    """Whether a quarter of the keypoints (K, 3, world metres) lie within ``SAME_PLACE_M`` of the same
+    keypoints of someone else: two people's heads, say, are never in one place."""
+    if points3d is None:
+        return False
+    for other in others:
+        if other is None:
+            continue
+        distance = np.linalg.norm(points3d - other, axis=1)
+        seen = distance[np.isfinite(distance)]
+        if len(seen) >= 4 and np.quantile(seen, 0.25) < SAME_PLACE_M:
+            return True
+    return False
+
+
+def _covered_share(box: np.ndarray, other: np.ndarray) -> float:
+    """The share of ``box``'s area (x0, y0, x1, y1, px) that ``other`` covers."""
+    w = min(box[2], other[2]) - max(box[0], other[0])
+    h = min(box[3], other[3]) - max(box[1], other[1])
+    area = (box[2] - box[0]) * (box[3] - box[1])
+    return float(max(w, 0.0) * max(h, 0.0) / area) if area > 0 else 1.0
 
 
 def _drop_taken(pool: dict[str, list[PersonDetection]], picks: Mapping[str, PersonDetection]) -> None:
