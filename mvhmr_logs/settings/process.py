@@ -23,7 +23,7 @@ MODES = ("auto", "calibrated", "calibration-free", "self-calibrated")
 RRD_IMAGES = ("none", "thumb", "full")
 EXECUTORS = ("processes", "ray")
 SUBJECT_RULES = ("visible", "largest", "central")
-AUTO_PEOPLE = 6  # people per view the detector looks for with --max-people auto or 1
+AUTO_PEOPLE = 6  # the least people per view the detector looks for, whatever --max-people says
 DEVICES_HELP = "auto (CUDA when available) | cpu | cuda (or cuda:N)."
 
 

@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 
+from mvhmr_logs.settings.process import AUTO_PEOPLE
 from mvhmr_logs.track.association import associate_people
 from mvhmr_logs.track.base import Sample, Tracker, TrackingEvents
 from mvhmr_logs.track.people import PeopleTracker
@@ -122,7 +123,7 @@ class OneOfPeople(PeopleTracking):
 
 
 def make_tracker(
-    limit: int | None, posed: bool, subject: int | str = "visible", up_to: int = 6
+    limit: int | None, posed: bool, subject: int | str = "visible", up_to: int = AUTO_PEOPLE
 ) -> Tracker[Any]:
     """The run's tracker. ``posed``: the fit's cameras have extrinsics (else one subject, each view
     following one person); ``limit``: ``--max-people`` (None: auto, everyone up to ``up_to``; 1: the
