@@ -7,8 +7,7 @@ the landmark model (256×256 crop in [0, 1]) gives 39 landmarks (33 body + 2
 alignment + 4 unused), refined on its heatmaps, a pose flag, and 39 metric
 world landmarks. With the flip test (``flip_test``, off by default; ours, not
 MediaPipe's) the landmark model also reads the crop mirrored left to right, and
-each body landmark is the mean of the two answers where they agree; in a view
-that held several people in the frame set before, it is left out. The next
+each body landmark is the mean of the two answers where they agree. The next
 frame of the same camera crops on the ROI derived from the alignment landmarks
 33/34; the detector runs again only when a tracked pose flag drops below
 ``min_tracking_score`` (the original pipeline's behaviour), or when fewer than
@@ -223,14 +222,11 @@ class BlazePoseDetector(Detector):
             rects.append(rect_from_alignment_points(kps_px[0], kps_px[1]))
         return rects
 
-    def landmarks_in(
-        self, image_rgb: np.ndarray, rect: RotatedRect, flip: bool | None = None
-    ) -> tuple[RawLandmarks, np.ndarray]:
-        """Landmarks on one ROI: (raw crop-space landmarks, (39, 2) image pixels); ``flip``: whether
-        the flip test runs on it (default: ``flip_test``)."""
+    def landmarks_in(self, image_rgb: np.ndarray, rect: RotatedRect) -> tuple[RawLandmarks, np.ndarray]:
+        """Landmarks on one ROI: (raw crop-space landmarks, (39, 2) image pixels)."""
         patch = crop(image_rgb, rect, LANDMARK_SIZE)
         raw = self._landmarks_on(patch)
-        if self.flip_test if flip is None else flip:
+        if self.flip_test:
             mirror = unmirrored(self._landmarks_on(patch[:, ::-1]), LANDMARK_SIZE, MIRROR_TWIN)
             raw = flip_averaged(raw, mirror, NUM_BODY_LANDMARKS, FLIP_AGREE_CROP_PX)
         return raw, apply_affine(crop_to_image_affine(rect, LANDMARK_SIZE), raw.xy)
@@ -254,11 +250,8 @@ class BlazePoseDetector(Detector):
         height, width = image_rgb.shape[:2]
 
         results: list[tuple[PersonDetection, _Track]] = []
-        # the flip test where the view held one person at most: beside another body the mirrored crop
-        # reads worse (the two-person demos lose accuracy with it)
-        flip = self.flip_test and len(state.tracks) <= 1
         for track in state.tracks:
-            found = self._person_on(image_rgb, track.rect, track.track_id, flip)
+            found = self._person_on(image_rgb, track.rect, track.track_id)
             # two tracks can drift onto one person: the older keeps them, the other counts as lost
             if found is not None and not any(_same_person(found[0], p) for p, _ in results):
                 results.append(found)
@@ -278,9 +271,9 @@ class BlazePoseDetector(Detector):
                     # a tracked person's own hit (ROIs, 1.25x the body, overlap for people side by side)
                     if any(_same_roi(rect, t.rect) for _, t in results):
                         continue
-                    found = self._person_on(image_rgb, rect, self._new_id(), flip)
+                    found = self._person_on(image_rgb, rect, self._new_id())
                     if found is not None and self.refine_on_detect:
-                        found = self._person_on(image_rgb, found[1].rect, found[1].track_id, flip) or found
+                        found = self._person_on(image_rgb, found[1].rect, found[1].track_id) or found
                     if found is not None and not any(_same_person(found[0], p) for p, _ in results):
                         results.append(found)
                 if len(results) == before:
@@ -293,8 +286,8 @@ class BlazePoseDetector(Detector):
         return self._next_id
 
     def _person_on(self, image_rgb: np.ndarray, rect: RotatedRect,
-                   track_id: int, flip: bool) -> tuple[PersonDetection, _Track] | None:
-        raw, xy = self.landmarks_in(image_rgb, rect, flip)
+                   track_id: int) -> tuple[PersonDetection, _Track] | None:
+        raw, xy = self.landmarks_in(image_rgb, rect)
         if raw.pose_flag < self.min_tracking_score:
             return None
         body_xy = xy[:NUM_BODY_LANDMARKS]
