@@ -54,6 +54,7 @@ from mvhmr_logs.detect.roi import (
     rect_from_alignment_points,
 )
 from mvhmr_logs.errors import ModelFileError
+from mvhmr_logs.geometry.boxes import box_iou
 from mvhmr_logs.types import CameraModel, FrameSet, PersonDetection
 
 DETECTOR_SIZE = 224
@@ -360,7 +361,7 @@ def _masked(image_rgb: np.ndarray, persons: list[PersonDetection]) -> np.ndarray
 
 def _same_person(a: PersonDetection, b: PersonDetection) -> bool:
     """Whether two detections' landmark boxes overlap by more than ``SAME_PERSON_IOU``."""
-    return _box_iou(a.bbox_xyxy, b.bbox_xyxy) > SAME_PERSON_IOU
+    return box_iou(a.bbox_xyxy, b.bbox_xyxy) > SAME_PERSON_IOU
 
 
 def _same_roi(a: RotatedRect, b: RotatedRect) -> bool:
@@ -368,10 +369,3 @@ def _same_roi(a: RotatedRect, b: RotatedRect) -> bool:
     gap = math.dist(a.center, b.center)
     return gap < SAME_ROI_CENTRE * max(a.size, b.size)
 
-
-def _box_iou(a: np.ndarray, b: np.ndarray) -> float:
-    lo = np.maximum(a[:2], b[:2])
-    hi = np.minimum(a[2:], b[2:])
-    inter = float(np.prod(np.clip(hi - lo, 0, None)))
-    union = float(np.prod(a[2:] - a[:2]) + np.prod(b[2:] - b[:2])) - inter
-    return inter / union if union > 0 else 0.0

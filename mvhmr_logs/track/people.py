@@ -36,6 +36,7 @@ from typing import Any
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
+from mvhmr_logs.geometry.boxes import covered_share
 from mvhmr_logs.track.selection import SelectionConfig, SubjectSelector, same_detection
 from mvhmr_logs.types import CameraModel, Detections, PersonDetection
 
@@ -177,7 +178,7 @@ def _within_others(picks: Mapping[str, PersonDetection], others: Iterable[Detect
 
     def inside(camera: str, person: PersonDetection) -> bool:
         boxes = [o.subject(camera).bbox_xyxy for o in others if o.subject(camera) is not None]
-        return any(_covered_share(person.bbox_xyxy, box) > INSIDE_OTHER for box in boxes)
+        return any(covered_share(person.bbox_xyxy, box) > INSIDE_OTHER for box in boxes)
 
     return bool(picks) and all(inside(c, p) for c, p in picks.items())
 
@@ -195,14 +196,6 @@ def _coincides(points3d: np.ndarray | None, others: Iterable[np.ndarray | None])
         if len(seen) >= 4 and np.quantile(seen, 0.25) < SAME_PLACE_M:
             return True
     return False
-
-
-def _covered_share(box: np.ndarray, other: np.ndarray) -> float:
-    """The share of ``box``'s area (x0, y0, x1, y1, px) that ``other`` covers."""
-    w = min(box[2], other[2]) - max(box[0], other[0])
-    h = min(box[3], other[3]) - max(box[1], other[1])
-    area = (box[2] - box[0]) * (box[3] - box[1])
-    return float(max(w, 0.0) * max(h, 0.0) / area) if area > 0 else 1.0
 
 
 def _drop_taken(pool: dict[str, list[PersonDetection]], picks: Mapping[str, PersonDetection]) -> None:
