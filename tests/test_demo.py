@@ -121,7 +121,7 @@ def test_blazepose_finds_both_people_once_each(two_people):
     """Both people in at least three of the four views in every frame, never one person twice (two
     tracks that drift onto one body, or a hit taken for a tracked person because ROIs overlap)."""
     from mvhmr_logs.detect import make_detector
-    from mvhmr_logs.detect.blazepose import _box_iou
+    from mvhmr_logs.geometry.boxes import box_iou
 
     detector = make_detector("blazepose", max_people=2)
     for fs in open_recording(two_people.path, IngestOptions()).iter_framesets():
@@ -130,7 +130,7 @@ def test_blazepose_finds_both_people_once_each(two_people):
         assert len(both) >= 3, f"frame {fs.frame_index}: both people in {both} only"
         for c in both:
             a, b = det.per_camera[c]
-            assert _box_iou(a.bbox_xyxy, b.bbox_xyxy) < 0.5, f"frame {fs.frame_index} {c}: one person twice"
+            assert box_iou(a.bbox_xyxy, b.bbox_xyxy) < 0.5, f"frame {fs.frame_index} {c}: one person twice"
 
 
 def test_scoring_people_matches_each_row_to_its_person(two_people, anny_body, tmp_path):
