@@ -44,6 +44,9 @@ class LossWeights:
     # Ours, not the paper's (0 = the paper): calibrated runs only, the virtual body placed in the
     # world and reprojected into every calibrated camera (see mvhmr_logs/tta/__init__.py).
     virtual_2d: float = 0.0
+    # Ours (0 = the paper; calibrated runs with virtual_2d > 0): each person's consecutive frame sets
+    # tied by the virtual body's joint acceleration in the world frame (tta/temporal.py).
+    temporal: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -85,6 +88,17 @@ class TTAConfig:
     # Ours (calibrated runs): drop a view's keypoint that disagrees with the other calibrated views'
     # triangulation by more than this many subject box sides (Pose2Sim's camera exclusion; 0 = off).
     view_outlier: float = 0.0
+    # Ours (tta/sequence.py; 0 = every frame set from the backbone's cold start, the paper): the steps
+    # of a frame set that starts warm, from the converged fit of the same person's neighbouring
+    # frame sets ("anchors", fitted cold with ``steps``, one at least every ``warm_every`` frames).
+    warm_steps: int = 0
+    warm_every: int = 8
+    # Ours (0 = the paper's constant rate after the warm-up): the learning rate falls linearly to zero
+    # over this share of the last steps.
+    lr_decay: float = 0.0
+    # Frame sets of one person further apart than this (seconds) are neither warm-started from one
+    # another nor tied by the temporal term.
+    temporal_max_gap_s: float = 0.5
 
     def landmark_fit_steps(self) -> int:
         """TTA steps of the landmark calibration's first fit: ``max(steps, landmark_min_steps)``."""
@@ -232,6 +246,9 @@ BLAZEPOSE_FIT_TTA: TTAConfig = dataclasses.replace(
     confidence_threshold=0.5,
     landmark_calibration=True,
     landmark_ridge=1e-5,
+    warm_steps=40,
+    warm_every=8,
+    lr_decay=0.5,
     weights=dataclasses.replace(
         PAPER_TTA_DEFAULTS["camerahmr"].weights,
         kp=1e2,
@@ -240,5 +257,6 @@ BLAZEPOSE_FIT_TTA: TTAConfig = dataclasses.replace(
         con_pose=1.5e1,
         virtual_orient=3e1,
         virtual_2d=1e2,
+        temporal=1e2,
     ),
 )

@@ -79,7 +79,13 @@ def scene(tmp_path_factory):
     return path
 
 
+# Every frame set fitted alone: a share whose chunk before is fitted elsewhere at the same time starts
+# cold, so only per-frame TTA gives the shares one process's tracks to the bit (warm shares: tta/sequence.py).
+FRAME_BY_FRAME = {"warm_steps": 0, "weights": {"temporal": 0.0}}
+
+
 def _options(path, out, **overrides) -> ProcessOptions:
+    overrides.setdefault("tta", FRAME_BY_FRAME)
     return scene_options(path, out, batch_frames=1, **overrides)  # one chunk per frame set
 
 

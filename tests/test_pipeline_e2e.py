@@ -166,6 +166,21 @@ def test_interrupted_run_resumes_to_the_same_table(scene, full_run, tmp_path) ->
     assert third.resumed_after_frame is None and third.run["status"] == "complete"
 
 
+def test_detection_overlapped_or_not_gives_the_same_tracks(scene, full_run, tmp_path) -> None:
+    """The next chunk's detection in a second thread changes no row: the same people and steps, the
+    same bodies (torch's threads differ, so the rounding may)."""
+    path, _ = scene
+    plain = process(scene_options(path, tmp_path, overlap=False, batch_frames=2))
+    chunked = process(scene_options(path, tmp_path / "overlapped", batch_frames=2))
+    a, b = (pq.read_table(r.out_dir / "tracks.parquet").to_pylist() for r in (plain, chunked))
+    assert [(r["frame_index"], r["person_id"], r["tta_steps"]) for r in a] == [
+        (r["frame_index"], r["person_id"], r["tta_steps"]) for r in b
+    ]
+    joints = [_flat([r["joints3d"] for r in rows]) for rows in (a, b)]
+    np.testing.assert_allclose(*joints, atol=1e-4)
+    assert plain.run["timings_s"]["detect"] > 0 and chunked.run["timings_s"]["detect"] > 0
+
+
 def test_rrd_every_thins_the_timeline_not_the_tracks(scene, full_run, tmp_path) -> None:
     path, _ = scene
     thinned = process(scene_options(path, tmp_path, rrd_every=2))

@@ -25,6 +25,9 @@ pytestmark = pytest.mark.slow  # whole runs of the pipeline
 # each fitted body's COCO joints against its own person's, projected (as test_pipeline_e2e)
 MAX_MEDIAN_REPROJECTION_PX = 8.0
 NO_LANDMARKS = {"landmark_calibration": False}  # three usable frame sets teach nothing; saves a fit
+# every frame set fitted alone: a distributed share whose chunk before is not done yet starts cold,
+# so only per-frame TTA gives a share the bodies of one process to the 1e-4 m the ids are checked at
+FRAME_BY_FRAME = {**NO_LANDMARKS, "warm_steps": 0, "weights": {"temporal": 0.0}}
 
 
 @pytest.fixture(scope="module")
@@ -130,7 +133,7 @@ def test_several_people_need_camera_poses(scene, tmp_path) -> None:
 
 
 def _one_chunk_per_frame_set(path, out, **overrides):
-    return scene_options(path, out, max_people=2, tta=NO_LANDMARKS, batch_frames=1, **overrides)
+    return scene_options(path, out, max_people=2, tta=FRAME_BY_FRAME, batch_frames=1, **overrides)
 
 
 @pytest.fixture(scope="module")
@@ -148,11 +151,18 @@ def _assert_same_people(a_dir, b_dir) -> None:
         np.testing.assert_allclose(np.asarray(x["joints3d"]), np.asarray(y["joints3d"]), atol=1e-4)
 
 
-def test_two_workers_give_the_people_and_ids_of_one_process(run, shared_run) -> None:
+@pytest.fixture(scope="module")
+def one_process_run(scene, tmp_path_factory):
+    """The same chunks as ``shared_run``'s, fitted in one process."""
+    path, _ = scene
+    return process(_one_chunk_per_frame_set(path, tmp_path_factory.mktemp("people_one_process")))
+
+
+def test_two_workers_give_the_people_and_ids_of_one_process(one_process_run, shared_run) -> None:
     """The second worker tracks its share afresh under ids of its own; the owner stitches them on
     (track/stitching.py), in tracks, traces and run.rrd alike."""
     assert shared_run.run["workers"] == 2
-    one, two = run.out_dir, shared_run.out_dir
+    one, two = one_process_run.out_dir, shared_run.out_dir
     later = read_record(two / "tracks.parts" / "chunk-000000003.parquet").info
     assert later[SEGMENT_KEY] == {"start": 3, "first": False}  # the part keeps the segment's own ids
     _assert_same_people(one, two)
@@ -169,7 +179,7 @@ def _person_entities(out) -> dict[str, int]:
     return {e: n for e, n in rows_per_entity(out / "run.rrd").items() if "person_" in e}
 
 
-def test_a_resume_goes_on_with_a_later_segments_people(scene, run, shared_run, tmp_path) -> None:
+def test_a_resume_goes_on_with_a_later_segments_people(scene, one_process_run, shared_run, tmp_path) -> None:
     """As an interrupted distributed run leaves it: only frame set 3 (the second share's first chunk)
     finished. One process resumes: frame 4 goes on with that chunk's people and segment, 0-2 are
     the run's first segment, and the stitched tables are one process's."""
@@ -180,8 +190,8 @@ def test_a_resume_goes_on_with_a_later_segments_people(scene, run, shared_run, t
     result = process(_one_chunk_per_frame_set(path, tmp_path, keep_parts=True))
     assert result.resumed_after_frame == 3
     assert read_record(tmp_path / "tracks.parts" / "chunk-000000004.parquet").info[SEGMENT_KEY]["start"] == 3
-    _assert_same_people(run.out_dir, tmp_path)
-    assert _person_entities(tmp_path) == _person_entities(run.out_dir)
+    _assert_same_people(one_process_run.out_dir, tmp_path)
+    assert _person_entities(tmp_path) == _person_entities(one_process_run.out_dir)
 
 
 def test_self_calibrated_rig_from_two_people(scene, tmp_path) -> None:

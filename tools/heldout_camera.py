@@ -134,7 +134,7 @@ def main() -> None:
     parser.add_argument("--end", type=float, default=None, help="seconds from the start (default: all)")
     parser.add_argument("--every", type=int, default=1, help="keep every N-th frame set (default: all)")
     parser.add_argument("--detector", default="blazepose")
-    parser.add_argument("--batch-frames", type=int, default=32)
+    parser.add_argument("--batch-frames", type=int, default=None, help="as process's (default: its)")
     parser.add_argument("--held", default=None, help="cameras to hold out in turn, a,b (default: every one)")
     parser.add_argument(
         "--smooth-hz",

@@ -9,6 +9,8 @@ keypoint layouts. Everything is seeded.
 
 from __future__ import annotations
 
+import dataclasses
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 
 import numpy as np
@@ -21,6 +23,7 @@ from mvhmr_logs.geometry.rotations import axis_angle_to_rotmat
 from mvhmr_logs.types import CameraModel, Detections, PersonDetection
 
 WIDTH, HEIGHT, FOCAL = 1280, 720, 900.0
+MOTION_PERIOD_S = 2.0  # make_motion_scene: the time from one pose to the other
 
 
 def ring_cameras(
@@ -45,6 +48,7 @@ class Scene:
     gt_params_world: list[dict[str, np.ndarray]]
     cameras: dict[str, CameraModel]
     layout: str
+    timestamps_ns: list[int] | None = None  # per frame (motion scenes), else None
 
 
 def _rot(axis_angle: np.ndarray) -> np.ndarray:
@@ -65,18 +69,65 @@ def make_scene(
 ) -> Scene:
     """``frames`` independent poses seen by ``views`` ring cameras, with noisy per-view estimates and 2D."""
     rng = np.random.default_rng(seed)
-    cams = ring_cameras(views)
+    J, S = body.num_body_joints, body.shape_dim
+    up = _rot(np.array([np.pi / 2, 0.0, 0.0]))  # body y-up → world z-up
+
+    def truth() -> Iterator[tuple[np.ndarray, ...]]:  # drawn frame by frame, between the frames' noise
+        for _ in range(frames):
+            go_w = _rot(np.array([0.0, 0.0, rng.uniform(-np.pi, np.pi)])) @ up
+            bp = np.stack([_rot(rng.normal(0, 0.25, 3)) for _ in range(J)])
+            sh = rng.normal(0, 0.5, S)
+            yield go_w, bp, sh, np.array([rng.uniform(-0.3, 0.3), rng.uniform(-0.3, 0.3), 1.0])
+
+    noise = (orient_noise, pose_noise, shape_noise, depth_noise, px_noise)
+    return _observed(body, truth(), ring_cameras(views), rng, noise, layouts)
+
+
+def make_motion_scene(
+    body: BodyModel, frames: int = 12, views: int = 4, seed: int = 0, fps: float = 30.0,
+    orient_noise: float = 0.15, pose_noise: float = 0.15, shape_noise: float = 0.5, depth_noise: float = 0.12,
+    px_noise: float = 2.0, layouts: tuple[str, ...] = ("coco17", "anatomical35"),
+) -> Scene:
+    """One person moving smoothly over ``frames`` frame sets (``fps``): turning at 0.8 rad/s, walking
+    at 1 m/s and going from one pose to another over ``MOTION_PERIOD_S`` (ease in, ease out), the
+    per-view estimates and 2D independently noisy in every frame (as single-view estimators are:
+    their errors do not follow the motion)."""
+    rng = np.random.default_rng(seed)
+    J, S = body.num_body_joints, body.shape_dim
+    up = _rot(np.array([np.pi / 2, 0.0, 0.0]))
+    pose_a, pose_b = rng.normal(0, 0.25, (J, 3)), rng.normal(0, 0.25, (J, 3))
+    sh = rng.normal(0, 0.5, S)
+    yaw0 = rng.uniform(-np.pi, np.pi)
+    truth = []
+    for f in range(frames):
+        t = f / fps
+        blend = 0.5 - 0.5 * np.cos(np.pi * min(t / MOTION_PERIOD_S, 1.0))
+        go_w = _rot(np.array([0.0, 0.0, yaw0 + 0.8 * t])) @ up
+        bp = np.stack([_rot((1 - blend) * pose_a[j] + blend * pose_b[j]) for j in range(J)])
+        truth.append((go_w, bp, sh, np.array([-0.3 + 1.0 * t, 0.1 * np.sin(2 * t), 1.0])))
+    noise = (orient_noise, pose_noise, shape_noise, depth_noise, px_noise)
+    scene = _observed(body, truth, ring_cameras(views), rng, noise, layouts)
+    stamps = [round(f * 1e9 / fps) for f in range(frames)]
+    return dataclasses.replace(scene, timestamps_ns=stamps)
+
+
+def _observed(
+    body: BodyModel,
+    truth: Iterable[tuple[np.ndarray, ...]],
+    cams: dict[str, CameraModel],
+    rng: np.random.Generator,
+    noise: tuple[float, float, float, float, float],
+    layouts: tuple[str, ...],
+) -> Scene:
+    """The scene of the true (world orientation, body pose, shape, root position) of each frame."""
+    orient_noise, pose_noise, shape_noise, depth_noise, px_noise = noise
     backbone = ExplicitParamsBackbone(body)
     J, S = body.num_body_joints, body.shape_dim
     layout = "+".join(layouts)
     out_frames, gt_joints, gt_params = [], [], []
-    up = _rot(np.array([np.pi / 2, 0.0, 0.0]))  # body y-up → world z-up
-    for f in range(frames):
-        go_w = _rot(np.array([0.0, 0.0, rng.uniform(-np.pi, np.pi)])) @ up
-        bp = np.stack([_rot(rng.normal(0, 0.25, 3)) for _ in range(J)])
-        sh = rng.normal(0, 0.5, S)
+    for f, (go_w, bp, sh, root_w) in enumerate(truth):
         joints0, _ = _body(body, go_w, bp, sh, np.zeros(3))
-        tr_w = np.array([rng.uniform(-0.3, 0.3), rng.uniform(-0.3, 0.3), 1.0]) - joints0[0]
+        tr_w = root_w - joints0[0]
         joints_w, kps_w = _body(body, go_w, bp, sh, tr_w, layouts)
         gt_joints.append(joints_w)
         gt_params.append({"global_orient": go_w, "body_pose": bp, "shape": sh, "transl": tr_w})

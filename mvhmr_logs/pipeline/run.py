@@ -14,6 +14,7 @@ import json
 import logging
 import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
@@ -42,13 +43,17 @@ from mvhmr_logs.pipeline.stages import (
     FOLLOWS,
     NEW_SEGMENT,
     PEOPLE_KEY,
+    WARM_KEY,
+    DetectedChunk,
     Pipeline,
     Timer,
+    overlapped_threads,
     run_tracker,
 )
 from mvhmr_logs.pipeline.visuals import log_chunk, log_stitched_people
 from mvhmr_logs.settings import ProcessOptions
 from mvhmr_logs.track.trackers import stitching_info
+from mvhmr_logs.tta.sequence import carry_to_json
 from mvhmr_logs.types import FrameSet
 
 log = logging.getLogger(__name__)
@@ -106,33 +111,55 @@ def _stages(run: Run, setup: Setup) -> Pipeline:
     )
 
 
-def _run_chunk(
-    run: Run, chunk: Sequence[FrameSet], index: int, ingest_s: float, before: ChunkRecord | None | str
-) -> RunStats:
-    """Fit one chunk and write its parts (run.rrd's first, the tracks part, the resume record,
-    last); returns the chunk's counters. ``ingest_s``: the time spent reading it; ``before``: what
-    the chunk's tracking follows (``Pipeline.take_up_tracking``)."""
+@dataclass
+class _Detected:
+    """A chunk read, detected and tracked, waiting to be fitted: its counters so far, what its tracking
+    followed (``Pipeline.take_up_tracking``) and the seconds its reading and detection took."""
+
+    detected: DetectedChunk
+    stats: RunStats
+    before: ChunkRecord | None | str
+    seconds: float
+
+
+def _detect_chunk(
+    run: Run, chunk: Sequence[FrameSet], ingest_s: float, before: ChunkRecord | None | str
+) -> _Detected:
+    """The first half of a chunk: detection and tracking (what may run while the chunk before is
+    fitted). ``ingest_s``: the time spent reading it."""
     stats = RunStats()
-    ctimer = Timer(stats)
-    t_chunk = time.perf_counter()
+    t0 = time.perf_counter()
     stats.framesets_read = len(chunk)
     stats.timings_s["ingest"] = ingest_s
-    stats.timings_s["total"] += ingest_s
+    stages = run.stages
+    assert stages is not None, "a run's owner hands its stages back only when workers fit"
+    stages.take_up_tracking(chunk[0].frame_index, before)
+    detected = stages.detect_chunk(chunk, stats, Timer(stats), want_images=run.options.rrd_images != "none")
+    return _Detected(detected, stats, before, ingest_s + time.perf_counter() - t0)
+
+
+def _fit_chunk(run: Run, done: _Detected, index: int, waited_s: float) -> RunStats:
+    """The second half of a chunk: fit it and write its parts (run.rrd's first, the tracks part, the
+    resume record, last); returns the chunk's counters. ``waited_s``: the seconds this process spent
+    on the first half or waiting for it (the chunk's share of the run's wall time with it)."""
+    stats, detected = done.stats, done.detected
+    ctimer = Timer(stats)
+    t_chunk = time.perf_counter()
+    stats.timings_s["total"] += waited_s
     stages, rrd = run.stages, run.rrd
     assert stages is not None and rrd is not None, "a run's owner hands its stages back only when workers fit"
-    stages.take_up_tracking(chunk[0].frame_index, before)
-    rows, traces, visuals, result = stages.process_chunk(
-        chunk, stats, ctimer, want_images=run.options.rrd_images != "none"
-    )
+    stages.take_up_fitting(done.before)
+    rows, traces, visuals, result = stages.fit_chunk(detected, stats, ctimer)
     if result is not None:
         run.tracks.set_joint_names(result.joint_names)
     fused_rows = len(rows)
+    chunk = detected.framesets
     with ctimer("export"):
         rows, traces = finite_rows(rows, traces, run.tracks.nan_report)
         finite = {(r.frame_index, r.person_id) for r in rows}
         # a later tracking segment's ids are its own until the owner stitches them (track/stitching.py),
         # so its bodies and loss curves reach run.rrd from the stitched tracks (log_stitched_people)
-        log_chunk(rrd, chunk[0].frame_index, visuals, traces, finite, stages.ids_final())
+        log_chunk(rrd, chunk[0].frame_index, visuals, traces, finite, stages.ids_final(detected.segment))
     dropped = fused_rows - len(rows)
     if dropped:
         stats.skip("non-finite result (dropped)", dropped)
@@ -140,13 +167,22 @@ def _run_chunk(
     stats.framesets_used = len({r.frame_index for r in rows})
     stats.timings_s["total"] += time.perf_counter() - t_chunk
     info = stats.to_json()
-    # where a resume picks the detector's tracked crops and the people up again
-    info[DETECTOR_KEY] = stages.detector.state()
-    info[PEOPLE_KEY] = stages.tracker.state()
-    info.update(stitching_info(stages.tracker, stages.segment, rows))
+    # where a resume picks the detector's tracked crops, the people and their fits up again
+    info[DETECTOR_KEY] = detected.detector_state
+    info[PEOPLE_KEY] = detected.tracker_state
+    info[WARM_KEY] = carry_to_json(stages.carry)
+    info.update(stitching_info(stages.tracker, detected.segment, rows))
     record = ChunkRecord(index, chunk[0].frame_index, chunk[-1].frame_index, info)
     run.tracks.write_chunk(record, rows, traces)
     return stats
+
+
+def _run_chunk(
+    run: Run, chunk: Sequence[FrameSet], index: int, ingest_s: float, before: ChunkRecord | None | str
+) -> RunStats:
+    """Detect and fit one chunk, one half after the other (``_detect_chunk``, ``_fit_chunk``)."""
+    done = _detect_chunk(run, chunk, ingest_s, before)
+    return _fit_chunk(run, done, index, done.seconds)
 
 
 def process_chunks(
@@ -327,18 +363,41 @@ def _fit_here(
     progress: Progress | None,
     status: Status,
 ) -> None:
-    """Fit the planned chunks in this process, after the ``finished`` ones."""
+    """Fit the planned chunks in this process, after the ``finished`` ones. With ``options.overlap``
+    the next chunk is read and detected in a second thread while this one is fitted (each half keeps
+    to its own cores: ``overlapped_threads``)."""
     this_run = RunStats()
     timer = Timer(this_run)
-    for n, chunk in enumerate(_planned_chunks(run.rec.iter_framesets(), plan, this_run, timer)):
-        ingest_s = this_run.timings_s.pop("ingest", 0.0)
-        stats = _run_chunk(run, chunk, finished + n, ingest_s, _before(chunk, before, n))
-        totals.merge(stats)
-        if progress is not None:
-            progress.advance(len(chunk), f"{totals.rows} rows")
-        status("running", totals)
-        if run.options.fail_after_chunks is not None and n + 1 >= run.options.fail_after_chunks:
-            raise SimulatedCrash(f"simulated crash after {n + 1} chunk(s)")
+    chunks = _planned_chunks(run.rec.iter_framesets(), plan, this_run, timer)
+
+    def read_and_detect(n: int) -> _Detected | None:
+        chunk = next(chunks, None)
+        if chunk is None:
+            return None
+        return _detect_chunk(run, chunk, this_run.timings_s.pop("ingest", 0.0), _before(chunk, before, n))
+
+    overlap = run.options.overlap
+    with ThreadPoolExecutor(1, thread_name_prefix="detect") as pool, overlapped_threads(overlap, run.models):
+        pending = pool.submit(read_and_detect, 0)
+        n = 0
+        while True:
+            t0 = time.perf_counter()
+            done = pending.result()
+            if done is None:
+                break
+            waited = time.perf_counter() - t0 if overlap else done.seconds
+            if overlap:
+                pending = pool.submit(read_and_detect, n + 1)
+            stats = _fit_chunk(run, done, finished + n, waited)
+            if not overlap:
+                pending = pool.submit(read_and_detect, n + 1)
+            totals.merge(stats)
+            if progress is not None:
+                progress.advance(len(done.detected.framesets), f"{totals.rows} rows")
+            status("running", totals)
+            n += 1
+            if run.options.fail_after_chunks is not None and n >= run.options.fail_after_chunks:
+                raise SimulatedCrash(f"simulated crash after {n} chunk(s)")
 
 
 def _fit_distributed(

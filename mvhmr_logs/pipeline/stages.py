@@ -8,6 +8,7 @@ frame set is one row of the backbone's and the TTA's batch.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import time
 from collections.abc import Iterator, Mapping, Sequence
@@ -38,9 +39,9 @@ from mvhmr_logs.settings import ProcessOptions
 from mvhmr_logs.track.base import Tracker
 from mvhmr_logs.track.stitching import SEGMENT_KEY
 from mvhmr_logs.track.trackers import make_tracker
-from mvhmr_logs.tta import run_tta
 from mvhmr_logs.tta.batch import build_batch
 from mvhmr_logs.tta.output import TTAResult
+from mvhmr_logs.tta.sequence import Converged, carry_from_json, fit_sequence
 from mvhmr_logs.types import (
     BodyTrackRow,
     CameraModel,
@@ -55,6 +56,7 @@ MIN_KEYPOINT_CONFIDENCE = 0.5
 MIN_CONFIDENT_KEYPOINTS = 6  # a view "sees" the subject with at least this many confident keypoints
 PEOPLE_KEY = "people"  # a chunk record's tracker state
 DETECTOR_KEY = "detector"  # a chunk record's detector tracking state (BlazePose's tracked crops)
+WARM_KEY = "warm"  # a chunk record's last converged fit per person (tta/sequence.py), where TTA goes on
 FOLLOWS = "follows"  # take_up_tracking: this process fitted the chunk just before
 NEW_SEGMENT = "new segment"  # take_up_tracking: the chunk before is another process's
 
@@ -72,6 +74,19 @@ class Timer:
             yield
         finally:
             self.stats.timings_s[stage] += time.perf_counter() - start
+
+
+@contextmanager
+def overlapped_threads(overlap: bool, models: Models | None) -> Iterator[None]:
+    """While chunks overlap (detection in a second thread), torch's intra-op threads leave one core to
+    the detector (LiteRT keeps its own); as they were afterwards."""
+    before = torch.get_num_threads()
+    if overlap and models is not None and before > 1:
+        torch.set_num_threads(before - 1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
 
 
 def sees_subject(det: PersonDetection | None) -> bool:
@@ -93,6 +108,21 @@ class Item:
 
 
 Fused = list[tuple[list[Item], TTAResult]]  # groups of items and their TTA result (row f: item f)
+
+
+@dataclass
+class DetectedChunk:
+    """A chunk after detection and tracking: its frame sets, the items to fit, every frame set's
+    people (id → detections), the images run.rrd logs, and the detector's and tracker's states
+    right after the chunk and its tracking segment (what its record keeps for a resume)."""
+
+    framesets: Sequence[FrameSet]
+    items: list[Item]
+    people: dict[int, dict[int, Detections]]
+    images: dict[int, dict[str, np.ndarray]]
+    detector_state: Any
+    tracker_state: Any
+    segment: dict[str, Any]
 
 
 @dataclass(frozen=True)
@@ -159,6 +189,7 @@ class Pipeline:
         # the tracking segment (track/stitching.py) this process's tracker is in; first: ids are final
         self.segment: dict[str, Any] = {"start": 0, "first": True}
         self._observers: dict[str, ObservedJoints] = {}  # layout → ObservedJoints, made on first use
+        self.carry: dict[int, Converged] = {}  # person id → their last converged fit (warm starts)
 
     def take_up_tracking(self, first_frame: int, before: ChunkRecord | None | str) -> None:
         """Where the tracking of the chunk starting at ``first_frame`` comes from: ``before`` the
@@ -178,15 +209,39 @@ class Pipeline:
             self.tracker.restore(None)
             self.segment = {"start": int(first_frame), "first": before is None}
 
-    def ids_final(self) -> bool:
-        """Whether this segment's person ids are the run's (else the owner stitches them later)."""
-        return self.tracker.ids_final(self.segment)
+    def take_up_fitting(self, before: ChunkRecord | None | str) -> None:
+        """Where TTA of a chunk starts warm from (``take_up_tracking``'s ``before``): the finished
+        chunk's last fits, nothing (the run's start, another process's chunk before), or, ``FOLLOWS``,
+        the fits this process just made."""
+        if before == FOLLOWS:
+            return
+        self.carry = carry_from_json(before.info.get(WARM_KEY)) if isinstance(before, ChunkRecord) else {}
+
+    def ids_final(self, segment: Mapping[str, Any] | None = None) -> bool:
+        """Whether ``segment``'s (default: this one's) person ids are the run's (else the owner
+        stitches them later)."""
+        return self.tracker.ids_final(self.segment if segment is None else segment)
 
     def process_chunk(
         self, framesets: Sequence[FrameSet], stats: RunStats, timer: Timer, want_images: bool
     ) -> tuple[list[BodyTrackRow], list[TraceRows], list[FrameVisual], TTAResult | None]:
         """Rows, loss traces and visuals of one chunk (frames with no usable subject give nothing)."""
+        return self.fit_chunk(self.detect_chunk(framesets, stats, timer, want_images), stats, timer)
+
+    def detect_chunk(
+        self, framesets: Sequence[FrameSet], stats: RunStats, timer: Timer, want_images: bool
+    ) -> DetectedChunk:
+        """A chunk's detection and tracking (``detect``), with the tracking state after it: the part of
+        a chunk that may run while the chunk before is fitted (pipeline/run.py)."""
         items, all_det, images = self.detect(framesets, stats, timer, want_images)
+        states = copy.deepcopy((self.detector.state(), self.tracker.state(), self.segment))
+        return DetectedChunk(framesets, items, all_det, images, *states)
+
+    def fit_chunk(
+        self, detected: DetectedChunk, stats: RunStats, timer: Timer
+    ) -> tuple[list[BodyTrackRow], list[TraceRows], list[FrameVisual], TTAResult | None]:
+        """Backbone and TTA of a detected chunk → rows, loss traces and visuals."""
+        items = detected.items
         rows: list[BodyTrackRow] = []
         traces: list[TraceRows] = []
         results = self.estimate_and_fuse(items, stats, timer) if items else []
@@ -197,7 +252,13 @@ class Pipeline:
             traces += group_traces
             fused.update({(it.frameset.frame_index, it.person_id): (result, f) for f, it in enumerate(group)})
         visuals = frame_visuals(
-            self.options, self.cameras, self.frame_label, framesets, all_det, images, fused
+            self.options,
+            self.cameras,
+            self.frame_label,
+            detected.framesets,
+            detected.people,
+            detected.images,
+            fused,
         )
         return rows, traces, visuals, (results[0][1] if results else None)
 
@@ -290,16 +351,18 @@ class Pipeline:
         )
         # calibration-free: TTA expresses each frame in its first present view (sorted names), i.e.
         # the same camera whenever that one sees the subject; every row names its frame anyway
-        reference = None
-        return run_tta(
+        result, self.carry = fit_sequence(
             self.backbone,
             self.body_model,
             batch,
             config,
+            persons=[it.person_id for it in items],
+            timestamps_ns=[int(it.frameset.timestamp_ns) for it in items],
             mode=self.mode,
             device=self.device,
-            reference_camera=reference,
+            before=self.carry,
         )
+        return result
 
     def _cameras_of(self, fs: FrameSet) -> dict[str, CameraModel]:
         """The frame set's cameras, with the recovered rig's poses in a self-calibrated run."""
@@ -333,13 +396,14 @@ class Pipeline:
                     joints3d=np.asarray(result.joints3d[f]),
                     views=views,
                     reprojection_error_px=result.mean_reprojection_error_px(f),
-                    tta_steps=int(result.steps),
+                    tta_steps=result.steps_of(f),
                     loss_final=float(result.loss_final[f]),
                     joints_observed=observed,
                 )
             )
-            losses = {name: result.traces[f, :, k] for k, name in enumerate(result.term_names)}
-            losses["total"] = result.traces[f].sum(axis=1)
+            trace = result.traces_of(f)
+            losses = {name: trace[:, k] for k, name in enumerate(result.term_names)}
+            losses["total"] = trace.sum(axis=1)
             traces.append(TraceRows(frame_index, item.person_id, losses))
             for v, cam in enumerate(result.view_names):
                 if result.view_mask[f, v]:

@@ -77,7 +77,10 @@ class ProcessOptions:
     smpl_model: Path | None = setting(
         None, "Your SMPL model file.", flag="--smpl-model", example="SMPL_NEUTRAL.npz")
     device: str = setting("auto", DEVICES_HELP, flag="--device", result=False)
-    batch_frames: int = setting(32, "Frame sets per chunk.", flag="--batch-frames", minimum=1, result=False)
+    batch_frames: int = setting(64, "Frame sets per chunk.", flag="--batch-frames", minimum=1, result=False)
+    overlap: bool = setting(
+        True, "Read and detect the next chunk while this one is fitted (a second thread).",
+        flag="--overlap/--no-overlap", result=False)
     rrd_images: str = setting(
         "thumb", "none | thumb | full.", flag="--rrd-images", choices=RRD_IMAGES, result=False)
     rrd_every: int = setting(

@@ -64,11 +64,13 @@ def fuse(
     shape: torch.Tensor,
     reference_camera: str | None,
     root: torch.Tensor | None = None,
+    keep_root: bool = False,
 ) -> dict:
     """The fused body in its output frame: orientation, translation solve, joints, mesh, reprojection.
 
     ``root`` ``[F, 3]`` world metres: the optimised root position of L_virtual_2d, the starting
-    point of the (calibrated) translation solve; else the views' robust root position is."""
+    point of the (calibrated) translation solve; else the views' robust root position is. With
+    ``keep_root`` (and ``root``) the body is put at ``root`` as it is, not solved again."""
     batch, body = prob.batch, prob.body
     F = batch.num_frames
     pose = sixd_to_rotmat(pose6)
@@ -88,7 +90,7 @@ def fuse(
     uv, w, P = prob.observations(dict(placed.keypoints))
     at_zero = _Placed(P, uv, w, root0)
     if prob.calibrated:
-        transl, solved, err = _place_in_world(prob, qT, at_zero, root)
+        transl, solved, err = _place_in_world(prob, qT, at_zero, root, keep_root and root is not None)
     else:
         transl, solved, err = _place_in_reference_view(prob, qT, at_zero, orient_views, orient, ref)
     final = body(orient, pose, shape, transl, rotation="rotmat", layouts=(OUTPUT_LAYOUT,), vertex_ids=None)
@@ -108,15 +110,18 @@ def fuse(
 
 
 def _place_in_world(
-    prob: TTAProblem, qT: BodyQuantities, at_zero: _Placed, root: torch.Tensor | None
+    prob: TTAProblem, qT: BodyQuantities, at_zero: _Placed, root: torch.Tensor | None, keep_root: bool
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Calibrated: the world translation ``[F, 3]`` of the body ``at_zero``, whether it was solved
-    ``[F]``, and the calibrated views' pixel errors ``[F, V]``."""
+    ``[F]`` (or, ``keep_root``, put at ``root``), and the calibrated views' pixel errors ``[F, V]``."""
     batch = prob.batch
     P, uv, w, root0 = at_zero
     R, tc, Kc = batch.R_world_to_cam, batch.t_world_to_cam, batch.K_cam
     prior_root = prob.world_roots(qT) if root is None else root
-    transl, solved = prob.world_translation(P, uv, w, prior_root - root0)
+    if keep_root:
+        transl, solved = prior_root - root0, torch.ones_like(root0[:, 0], dtype=torch.bool)
+    else:
+        transl, solved = prob.world_translation(P, uv, w, prior_root - root0)
     wm = w * prob.orient_mask[..., None].to(w.dtype)
     X = P + transl[:, None]
     cam_pts = (R[:, :, None] @ X[:, None, :, :, None])[..., 0] + tc[:, :, None]  # [F, V, K, 3]

@@ -59,7 +59,9 @@ VIEW_TERMS = (
     "reg_betas",
     "reg_vertice",
 )
-VIRTUAL_TERMS = ("virtual_orient", "virtual_pose", "virtual_betas", "virtual_vertice", "virtual_2d")
+VIRTUAL_TERMS = (
+    "virtual_orient", "virtual_pose", "virtual_betas", "virtual_vertice", "virtual_2d", "virtual_temporal"
+)
 TERM_NAMES = VIEW_TERMS + VIRTUAL_TERMS
 GRAPHS = ("full", "star")
 
@@ -101,7 +103,8 @@ class BodyQuantities:
     ``orient`` body→camera (per view) ``[..., 3, 3]``; ``orient_world`` body→world or None;
     ``pose`` ``[..., J, 3, 3]``; ``shape`` ``[..., S]``; ``verts`` ``[..., n, 3]`` root-relative,
     body frame, metres; ``keypoints`` layout → ``[..., K, 3]`` metres, camera frame;
-    ``transl`` ``[..., 3]`` and ``root`` ``[..., 3]`` (the root joint), camera frame, when known.
+    ``transl`` ``[..., 3]`` and ``root`` ``[..., 3]`` (the root joint), camera frame, when known;
+    ``joints`` ``[F, J, 3]`` the virtual body's skeleton joints in the world (the temporal term's).
     """
 
     orient: torch.Tensor
@@ -112,6 +115,7 @@ class BodyQuantities:
     keypoints: dict[str, torch.Tensor]
     transl: torch.Tensor | None = None
     root: torch.Tensor | None = None
+    joints: torch.Tensor | None = None
 
     def detached(self) -> BodyQuantities:
         return BodyQuantities(
@@ -270,6 +274,7 @@ def virtual_losses(
     cameras: tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None = None,
     kp_scale: torch.Tensor | None = None,
     tie: torch.Tensor | None = None,
+    temporal: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """L_virtual_con (+ our calibrated L_virtual_2d): the virtual view against each present view j
     → ``[F, len(VIRTUAL_TERMS)]`` (λ applied).
@@ -281,6 +286,7 @@ def virtual_losses(
     ``world_groups`` (layout, term, uv ``[F, V, K, 2]``, weight ``[F, V, K]`` zero on views without
     extrinsics), ``cameras`` (R, t world→camera, K_cam) and ``kp_scale`` ``[F, V]`` px feed L_virtual_2d.
     ``tie`` ``[F]``: a factor on the consistency terms (``TTAConfig.virtual_con_triangulated``; None: 1).
+    ``temporal`` ``[F]``: the temporal term, unweighted (``tta/temporal.py``; None: 0).
     """
     w = config.weights
     views = views.detached()
@@ -313,6 +319,7 @@ def virtual_losses(
             tie * w.virtual_betas * shape,
             tie * w.virtual_vertice * verts,
             w.virtual_2d * reproj,
+            torch.zeros_like(pose) if temporal is None else w.temporal * temporal,
         ],
         dim=-1,
     )

@@ -30,13 +30,16 @@ from mvhmr_logs.backbones.base import Backbone
 from mvhmr_logs.body.base import BodyModel
 from mvhmr_logs.config import TTAConfig
 from mvhmr_logs.errors import ConfigError, InputError
+from mvhmr_logs.geometry.rotations import rotmat_to_sixd, sixd_to_rotmat
 from mvhmr_logs.tta.batch import TTABatch
 from mvhmr_logs.tta.fused import OUTPUT_LAYOUT, fuse
 from mvhmr_logs.tta.init import INIT_STRATEGIES, VirtualInit, init_virtual
 from mvhmr_logs.tta.losses import GRAPHS, TERM_NAMES, VIEW_TERMS, VIRTUAL_TERMS, BodyQuantities
 from mvhmr_logs.tta.output import TTAResult
 from mvhmr_logs.tta.problem import TTAProblem
-from mvhmr_logs.tta.schedule import clip_per_frame, clipped_step, warmup_factor
+from mvhmr_logs.tta.schedule import clip_per_frame, clipped_step, decay_factor, warmup_factor
+from mvhmr_logs.tta.temporal import TemporalLinks
+from mvhmr_logs.tta.warm import WarmStart
 
 __all__ = ["MODES", "OUTPUT_LAYOUT", "VIRTUAL_COMPONENTS", "clip_per_frame", "run_tta", "warmup_factor"]
 
@@ -94,32 +97,44 @@ def run_tta(
     mode: str = "calibrated",
     device: torch.device | str = "cpu",
     reference_camera: str | None = None,
+    start: WarmStart | None = None,
+    links: TemporalLinks | None = None,
 ) -> TTAResult:
     """Multi-view test-time adaptation of ``F`` frames at once → the fused body per frame.
 
     ``mode``: ``"calibrated"`` (world frame; needs extrinsics on at least one present view per
     frame) or ``"calibration-free"`` (extrinsics never read; the output is in the frame of
     ``reference_camera``, default the first present view in ``batch.view_names`` order).
-    Every frame is optimised independently: a batch gives the result of per-frame runs.
+    ``start``: warm starting values (``tta/warm.py``; None: every frame starts cold).
+    ``links``: which frames follow one another, for the temporal term (``weights.temporal`` > 0).
+    Without links every frame is optimised independently: a batch gives the result of per-frame runs.
     """
     config = config or TTAConfig()
     _check_config(config, mode)
     calibrated = mode == "calibrated"
     body_model = body_model.to(device)
     batch = _views_used(batch.to(device), config, calibrated, device)
-    prob = TTAProblem(backbone, body_model, batch, config, calibrated)
+    prob = TTAProblem(backbone, body_model, batch, config, calibrated, links)
     _check_extrinsics(prob)
+    start = None if start is None else start.to(device)
 
     # The backbones' per-view states Θ_i: the optimised part and the constants.
     state0 = {k: v.detach().clone() for k, v in batch.state.items()}
     trainable = backbone.trainable_state(state0)
-    params = {k: v.clone().requires_grad_(True) for k, v in trainable.items()}
+    params = {
+        k: (v if start is None else start.view_start(k, v)).clone().requires_grad_(True)
+        for k, v in trainable.items()
+    }
     const = {k: v for k, v in state0.items() if k not in trainable}
     with torch.no_grad():
         q0 = prob.views(state0, prob.all_layouts)
     init_err = prob.reprojection_px(q0.keypoints, batch.K_view)
 
-    virtual = _init_virtual_view(prob, q0)
+    q_start = q0
+    if start is not None:
+        with torch.no_grad():
+            q_start = prob.views({**const, **{k: v.detach() for k, v in params.items()}}, prob.all_layouts)
+    virtual = _init_virtual_view(prob, q0, q_start, start)
     traces = _alternate(prob, q0, const, params, virtual)
 
     with torch.no_grad():
@@ -135,10 +150,14 @@ def run_tta(
         loss_final = lv_T.sum(-1) + lvi_T.sum(-1)
         views_err = prob.reprojection_px(qT.keypoints, batch.K_view)
         root = None if virtual.root is None else virtual.root.detach()
-        out = fuse(prob, qT, orient6, pose6, shape, reference_camera, root)
+        # tied over time, the optimised position is the output (a solve per frame would undo the tie)
+        out = fuse(prob, qT, orient6, pose6, shape, reference_camera, root, keep_root=prob.links is not None)
+        final_state = {f"view.{k}": params[k].detach() for k in params}
+        for name, value in zip(("orient6", "pose6", "shape"), (orient6, pose6, shape), strict=True):
+            final_state[f"virtual.{name}"] = value
     return _result(
         mode, prob, backbone, out, qT, init_err=init_err, views_err=views_err, loss_final=loss_final,
-        traces=traces,
+        traces=traces, final_state=final_state,
     )
 
 
@@ -180,9 +199,12 @@ def _averaged(prob: TTAProblem, q: BodyQuantities) -> VirtualInit:
                         prob.calibrated)
 
 
-def _init_virtual_view(prob: TTAProblem, q0: BodyQuantities) -> _VirtualView:
-    """Θ_0 initialised from the views' initial bodies ``q0`` (``config.init_strategy``); with
-    L_virtual_2d its root placed in the world, which also sets that term's per-view scales."""
+def _init_virtual_view(
+    prob: TTAProblem, q0: BodyQuantities, q_start: BodyQuantities, start: WarmStart | None
+) -> _VirtualView:
+    """Θ_0 initialised from the views' initial bodies ``q0`` (``config.init_strategy``), or where
+    ``start`` says so from its values; with L_virtual_2d its root placed in the world from the views' starting
+    bodies ``q_start``, which also sets that term's per-view scales."""
     config = prob.config
     used = config.use_virtual_view and config.init_strategy != "none"
     vinit = init_virtual(
@@ -195,14 +217,19 @@ def _init_virtual_view(prob: TTAProblem, q0: BodyQuantities) -> _VirtualView:
         "averaged" if config.init_strategy == "none" else config.init_strategy,
         prob.calibrated,
     )
+    orient6, pose6, shape = vinit.orient_6d, vinit.pose_6d, vinit.shape
+    if start is not None and used:
+        orient6 = rotmat_to_sixd(sixd_to_rotmat(start.virtual_start("orient6", orient6)))
+        pose6 = rotmat_to_sixd(sixd_to_rotmat(start.virtual_start("pose6", pose6)))
+        shape = start.virtual_start("shape", shape)
     comps = config.virtual_components.split("+")
-    v_orient = vinit.orient_6d.clone().requires_grad_(used and "orient" in comps)
-    v_pose = vinit.pose_6d.clone().requires_grad_(used and "pose" in comps)
-    v_shape = vinit.shape.clone().requires_grad_(used and "shape" in comps)
+    v_orient = orient6.clone().requires_grad_(used and "orient" in comps)
+    v_pose = pose6.clone().requires_grad_(used and "pose" in comps)
+    v_shape = shape.clone().requires_grad_(used and "shape" in comps)
     v_root = None
     if prob.virtual_2d:
         with torch.no_grad():
-            v_root = prob.placed_root(v_orient, v_pose, v_shape, q0)
+            v_root = prob.placed_root(v_orient, v_pose, v_shape, q_start)
         prob.scale_world_terms(v_root)
         v_root.requires_grad_(config.steps > 0)
     return _VirtualView(v_orient, v_pose, v_shape, v_root, used)
@@ -245,10 +272,12 @@ def _alternate(
         if loss.requires_grad:
             loss.backward()
         if opt is not None and not last:
-            lr = config.lr * warmup_factor(it, config.warmup_steps)
+            lr = config.lr * warmup_factor(it, config.warmup_steps) * decay_factor(it, T, config.lr_decay)
             clipped_step(opt, view_params, config.clip_grad_norm, lr)
         if opt_v is not None and it >= 1:
-            lr_v = config.lr_virtual * warmup_factor(it - 1, config.warmup_steps)
+            lr_v = config.lr_virtual * warmup_factor(it - 1, config.warmup_steps) * decay_factor(
+                it - 1, T, config.lr_decay
+            )
             clipped_step(opt_v, v_params, config.clip_grad_norm, lr_v)
     return traces
 
@@ -264,6 +293,7 @@ def _result(
     views_err: torch.Tensor,
     loss_final: torch.Tensor,
     traces: torch.Tensor,
+    final_state: dict[str, torch.Tensor],
 ) -> TTAResult:
     """The run's outputs on the host (the one copy from the device)."""
     batch, body_model, config = prob.batch, prob.body, prob.config
@@ -295,6 +325,8 @@ def _result(
         term_names=TERM_NAMES,
         translation_solved=host["translation_solved"],
         steps=config.steps,
+        frame_steps=np.full(batch.num_frames, config.steps, dtype=np.int64),
+        final_state={k: v.cpu().numpy() for k, v in final_state.items()},
         body_model=body_model.name,
         info={"component": backbone.component, "graph": config.graph, "init_strategy": config.init_strategy},
     )

@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from collections.abc import Sequence
+from dataclasses import dataclass, field, fields, replace
 from typing import Any
 
 import numpy as np
@@ -35,6 +36,11 @@ class TTAResult:
     terms at the state before that step's update, the virtual terms of that step's virtual
     update); ``translation_solved`` ``[F]`` whether the fused translation came from the
     reprojection solve (else from the median of the views).
+
+    ``frame_steps`` ``[F]`` the steps each frame ran (``steps`` for all in one run; a warm-started
+    sequence mixes them, and ``traces`` is NaN past a frame's steps); ``final_state`` the optimised
+    values per frame (``view.<trainable state entry>`` ``[F, V, ...]``, ``virtual.orient6`` /
+    ``.pose6`` / ``.shape``), which later frame sets start warm from (``tta/sequence.py``).
     """
 
     mode: str
@@ -64,10 +70,20 @@ class TTAResult:
     steps: int
     body_model: str
     info: dict[str, Any] = field(default_factory=dict)
+    frame_steps: np.ndarray | None = None
+    final_state: dict[str, np.ndarray] = field(default_factory=dict)
 
     @property
     def num_frames(self) -> int:
         return int(self.frame_indices.shape[0])
+
+    def steps_of(self, f: int) -> int:
+        """The TTA steps frame position ``f`` ran."""
+        return int(self.steps if self.frame_steps is None else self.frame_steps[f])
+
+    def traces_of(self, f: int) -> np.ndarray:
+        """Frame position ``f``'s loss traces ``[steps_of(f), terms]``."""
+        return self.traces[f, : self.steps_of(f)]
 
     def views_used(self, f: int) -> tuple[str, ...]:
         """The camera names that contributed to frame position ``f``."""
@@ -78,3 +94,54 @@ class TTAResult:
         e = self.reprojection_error_px[f][self.view_mask[f]]
         e = e[np.isfinite(e)]
         return float(e.mean()) if e.size else float("nan")
+
+
+# Fields without a leading frame dimension: the same for every frame of a result.
+_SHARED = ("mode", "view_names", "joint_names", "faces", "term_names", "steps", "body_model", "info")
+
+
+def combine_frames(parts: Sequence[tuple[TTAResult, Sequence[int]]], num_frames: int) -> TTAResult:
+    """One result of ``num_frames`` frames from ``parts``: result ``r`` gives frame positions
+    ``positions`` (its frame ``i`` is position ``positions[i]``); later parts win where they overlap.
+    All parts share their view slots; traces are padded with NaN to the longest."""
+    first = parts[0][0]
+    longest = max(r.traces.shape[1] for r, _ in parts)
+    out: dict[str, Any] = {}
+    for f in fields(TTAResult):
+        if f.name in _SHARED or f.name == "final_state":
+            continue
+        if f.name == "frame_of_reference":
+            names: list[str] = [""] * num_frames
+            for r, pos in parts:
+                for i, p in enumerate(pos):
+                    names[p] = r.frame_of_reference[i]
+            out[f.name] = names
+            continue
+        arrays = [(_frame_array(r, f.name, longest), pos) for r, pos in parts]
+        proto = arrays[0][0]
+        fill = np.nan if proto.dtype.kind == "f" else 0
+        full = np.full((num_frames, *proto.shape[1:]), fill, dtype=proto.dtype)
+        for a, pos in arrays:
+            full[np.asarray(pos, dtype=np.int64)] = a
+        out[f.name] = full
+    keys = set(first.final_state).intersection(*(r.final_state for r, _ in parts))
+    final_state = {}
+    for k in keys:
+        proto = first.final_state[k]
+        full = np.zeros((num_frames, *proto.shape[1:]), dtype=proto.dtype)
+        for r, pos in parts:
+            full[np.asarray(pos, dtype=np.int64)] = r.final_state[k]
+        final_state[k] = full
+    return replace(first, **out, final_state=final_state)
+
+
+def _frame_array(result: TTAResult, name: str, steps: int) -> np.ndarray:
+    if name == "frame_steps":
+        if result.frame_steps is None:
+            return np.full(result.num_frames, result.steps, dtype=np.int64)
+        return result.frame_steps
+    a = np.asarray(getattr(result, name))
+    if name == "traces" and a.shape[1] < steps:
+        pad = np.full((a.shape[0], steps - a.shape[1], a.shape[2]), np.nan, dtype=a.dtype)
+        a = np.concatenate([a, pad], axis=1)
+    return a

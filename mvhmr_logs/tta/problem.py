@@ -17,6 +17,7 @@ from mvhmr_logs.geometry.rotations import sixd_to_rotmat
 from mvhmr_logs.geometry.triangulation import reject_inconsistent_views
 from mvhmr_logs.tta.batch import TTABatch
 from mvhmr_logs.tta.losses import BodyQuantities, project, view_losses, virtual_losses
+from mvhmr_logs.tta.temporal import TemporalLinks, acceleration_term
 from mvhmr_logs.tta.translation import rays_from_pixels, robust_combination, solve_translation
 from mvhmr_logs.tta.vertices import consistency_vertex_ids
 
@@ -25,7 +26,13 @@ class TTAProblem:
     """The fixed parts of one TTA run: masks, observations, the evaluation of bodies."""
 
     def __init__(
-        self, backbone: Backbone, body_model: BodyModel, batch: TTABatch, config: TTAConfig, calibrated: bool
+        self,
+        backbone: Backbone,
+        body_model: BodyModel,
+        batch: TTABatch,
+        config: TTAConfig,
+        calibrated: bool,
+        links: TemporalLinks | None = None,
     ):
         self.backbone, self.body, self.batch, self.config, self.calibrated = (
             backbone,
@@ -71,6 +78,12 @@ class TTAProblem:
         seen = torch.zeros_like(self.mask)
         for _, _, _, w in self.world_groups:
             seen = seen | (w > 0).any(-1)
+        # The temporal term (tta/temporal.py) ties the placed virtual bodies: calibrated, with L_virtual_2d.
+        self.links = (
+            links.to(batch.view_mask.device)
+            if links is not None and self.virtual_2d and config.weights.temporal > 0 and links.any
+            else None
+        )
         triangulated = (seen.sum(1) >= 2) & self.virtual_2d
         self.virtual_tie = torch.where(
             triangulated, torch.full_like(batch.kp_scale[:, 0], config.virtual_con_triangulated), 1.0
@@ -144,6 +157,7 @@ class TTAProblem:
         F = pose.shape[0]
         verts = None
         keypoints: dict[str, torch.Tensor] = {}
+        joints = None
         with_kp = self.virtual_2d and root is not None
         if self.vertex_ids != () or with_kp:
             eye = torch.eye(3, dtype=pose.dtype, device=pose.device).expand(F, 3, 3)
@@ -164,6 +178,8 @@ class TTAProblem:
                     name: (kp - root_body) @ orient.transpose(-1, -2) + root[:, None]
                     for name, kp in out.keypoints.items()
                 }
+                if self.links is not None:
+                    joints = (out.joints - root_body) @ orient.transpose(-1, -2) + root[:, None]
         return BodyQuantities(
             orient=orient,
             orient_world=orient if self.calibrated else None,
@@ -171,6 +187,7 @@ class TTAProblem:
             shape=shape,
             verts=verts,
             keypoints=keypoints,
+            joints=joints,
         )
 
     def view_terms(self, q: BodyQuantities, q0: BodyQuantities) -> torch.Tensor:
@@ -219,7 +236,14 @@ class TTAProblem:
             cameras=(self.batch.R_world_to_cam, self.batch.t_world_to_cam, self.batch.K_cam),
             kp_scale=self.world_scale,
             tie=self.virtual_tie,
+            temporal=self.temporal_term(qv),
         )
+
+    def temporal_term(self, qv: BodyQuantities) -> torch.Tensor | None:
+        """The temporal term of the virtual bodies ``qv`` ``[F]`` (tta/temporal.py), or None when off."""
+        if self.links is None or qv.joints is None:
+            return None
+        return acceleration_term(qv.joints, self.links)
 
     def observations(self, keypoints: dict[str, torch.Tensor]) -> tuple[torch.Tensor, ...]:
         """Every group's observations against one body's points per frame: uv ``[F, V, K, 2]``,

@@ -38,6 +38,15 @@ def warmup_factor(step: int, warmup_steps: int) -> float:
     return min(1.0, (step + 1) / warmup_steps)
 
 
+def decay_factor(step: int, steps: int, share: float) -> float:
+    """Linear decay to zero over the last ``share`` of ``steps`` (1 before; ``share`` 0: never), so
+    that Adam's last steps, each about the learning rate long whatever the gradient, settle."""
+    if share <= 0 or steps <= 0:
+        return 1.0
+    span = max(share * steps, 1.0)
+    return min(1.0, (steps - step) / span)
+
+
 def clipped_step(
     optimiser: torch.optim.Optimizer, params: Sequence[torch.Tensor], clip: float | None, lr: float
 ) -> None:
