@@ -11,11 +11,14 @@ import pytest
 import rerun as rr
 from pipeline_scene import FRAMES, NO_PERSON, ONE_VIEW, STEPS, scene_options, write_scene
 
+from mvhmr_logs.config import tta_defaults
 from mvhmr_logs.errors import ConfigError
+from mvhmr_logs.export.chunked import read_record
 from mvhmr_logs.export.rrd import rows_per_entity
 from mvhmr_logs.export.schema import coco17_names, metadata_keys, tracks_schema
 from mvhmr_logs.export.views import pixel_errors, project_into
 from mvhmr_logs.pipeline import SimulatedCrash, process
+from mvhmr_logs.pipeline.stages import WARM_KEY
 from mvhmr_logs.settings import ProcessOptions, load_options
 
 pytestmark = pytest.mark.slow  # whole runs of the pipeline: minutes on 2 busy cores
@@ -68,7 +71,10 @@ def test_tracks_schema_rows_and_values(full_run) -> None:
     ):
         assert np.all(np.isfinite(np.asarray(_flat(table.column(name).to_pylist()), dtype=float))), name
     assert set(table.column("frame_of_reference").to_pylist()) == {"world"}
-    assert table.column("tta_steps").to_pylist() == [STEPS] * len(frames)
+    # chunks of 2 frame sets, each frame set an anchor of its person's track (tta/sequence.py): fitted cold,
+    # then again tied to its neighbours (the warm steps, at most STEPS)
+    steps = STEPS + min(tta_defaults("blazepose-fit").warm_steps, STEPS)
+    assert table.column("tta_steps").to_pylist() == [steps] * len(frames)
     run = result.run
     assert run["status"] == "complete"
     assert run["framesets"]["read"] == FRAMES and run["framesets"]["used"] == len(frames)
@@ -78,7 +84,7 @@ def test_tracks_schema_rows_and_values(full_run) -> None:
     }
     assert {"detect", "backbone", "tta", "export", "total"} <= set(run["timings_s"])
     traces = pq.read_table(result.out_dir / "traces.parquet")
-    assert traces.num_rows == len(frames) * STEPS
+    assert traces.num_rows == len(frames) * steps
     assert {"frame_index", "person_id", "step", "total"} <= set(traces.schema.names)
     pandas = pytest.importorskip("pandas")
     assert len(pandas.read_parquet(result.out_dir / "tracks.parquet")) == len(frames)
@@ -164,6 +170,30 @@ def test_interrupted_run_resumes_to_the_same_table(scene, full_run, tmp_path) ->
     # a third run: already complete, nothing redone
     third = process(scene_options(path, tmp_path))
     assert third.resumed_after_frame is None and third.run["status"] == "complete"
+
+
+def test_a_chunk_starts_warm_from_the_one_before_and_so_does_a_resume(body, tmp_path) -> None:
+    """8 frame sets in chunks of 4 (frame sets 2 and 4 have no usable subject): frame set 5 starts warm
+    from frame set 3's fit, the last of the chunk before, which that chunk's record keeps, so a run
+    stopped after the first chunk resumes to the same table."""
+    path = tmp_path / "eight.mcap"
+    write_scene(path, body, frames=8)
+    warm = {"warm_steps": 4, "warm_motion": 1.0}  # the blend test passes: anchors by spacing alone
+    full = process(scene_options(path, tmp_path / "full", batch_frames=4, tta=warm))
+    rows = pq.read_table(full.out_dir / "tracks.parquet").to_pylist()
+    # anchors (0, 3: the chunk's last, 7) run the cold steps and then the tied ones; the others the warm ones
+    cold = STEPS + 4
+    assert {r["frame_index"]: r["tta_steps"] for r in rows} == {0: cold, 1: 4, 3: cold, 5: 4, 6: 4, 7: cold}
+    with pytest.raises(SimulatedCrash):
+        process(scene_options(path, tmp_path / "cut", batch_frames=4, tta=warm, fail_after_chunks=1))
+    (part,) = sorted((tmp_path / "cut" / "tracks.parts").glob("chunk-*.parquet"))
+    assert read_record(part).info[WARM_KEY]["0"]["frame_index"] == 3
+    resumed = process(scene_options(path, tmp_path / "cut", batch_frames=4, tta=warm))
+    assert resumed.resumed_after_frame == 3
+    again = pq.read_table(resumed.out_dir / "tracks.parquet").to_pylist()
+    assert [r["tta_steps"] for r in again] == [r["tta_steps"] for r in rows]
+    joints = [_flat([r["joints3d"] for r in t]) for t in (rows, again)]
+    np.testing.assert_allclose(*joints, atol=1e-5)
 
 
 def test_detection_overlapped_or_not_gives_the_same_tracks(scene, full_run, tmp_path) -> None:

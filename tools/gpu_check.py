@@ -87,11 +87,12 @@ def tta_rates() -> dict[str, Any]:
 
     config = tta_defaults("blazepose-fit").with_overrides(landmark_calibration=False)
     out: dict[str, Any] = {}
+    scene_body = load_body_model("anny")  # the scenes are made on the CPU
     for device, sizes in (("cuda", (64, 256)), ("cpu", (64,))):
         body = load_body_model("anny", device=device)
         backbone = ExplicitParamsBackbone(body)
         for F in sizes:
-            scene = make_motion_scene(body, frames=F, views=4, seed=0, fps=30.0)
+            scene = make_motion_scene(scene_body, frames=F, views=4, seed=0, fps=30.0)
             batch = build_batch(scene.frames, body, device=device)
             run_tta(backbone, body, batch.select([0]), config.with_overrides(steps=2), device=device)
             sync = torch.cuda.synchronize if device == "cuda" else (lambda: None)

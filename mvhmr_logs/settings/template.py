@@ -45,6 +45,11 @@ TTA_HELP = {
     "landmark_min_steps": "the landmark calibration's first fit runs max(steps, this) steps",
     "virtual_con_triangulated": "factor on the virtual view's ties where 2+ calibrated cameras see it",
     "view_outlier": "drop a view's keypoint this many box sides off the others' triangulation (0: off)",
+    "warm_steps": "steps of a frame set started from its neighbours' fits (0: all cold, the paper)",
+    "warm_every": "a frame set fitted cold (an anchor) at least every this many frames",
+    "warm_motion": "anchors closer where the 2D strays from a straight blend by more (box sides)",
+    "lr_decay": "share of the last steps over which the learning rates fall to zero (0: the paper)",
+    "temporal_max_gap_s": "frame sets further apart (s) neither start from nor are tied to one another",
 }
 
 HEADER = """\

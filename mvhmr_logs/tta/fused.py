@@ -18,7 +18,7 @@ from mvhmr_logs.geometry.rotations import sixd_to_rotmat
 from mvhmr_logs.tta.batch import TTABatch
 from mvhmr_logs.tta.losses import BodyQuantities, project
 from mvhmr_logs.tta.problem import TTAProblem
-from mvhmr_logs.tta.translation import rays_from_pixels, solve_translation
+from mvhmr_logs.tta.translation import normal_equations, rays_from_pixels, solve_translation
 
 OUTPUT_LAYOUT = "coco17"
 
@@ -159,6 +159,12 @@ def _place_in_reference_view(
     t_views, ok = t_views.reshape(F, V, 3), ok.reshape(F, V)
     cam_pts = P_views + t_views[:, :, None]
     err = _pixel_error(cam_pts, Kv, uv, w)
+    # the reference view's system at its solution: where a temporal smoothing of the position starts
+    H, g = normal_equations(
+        P_views[ar, ref], eye.expand(F, Kn, 3, 3), torch.zeros(F, Kn, 3, dtype=P.dtype, device=P.device),
+        rays_from_pixels(uv, Kv)[ar, ref], w[ar, ref], t_views[ar, ref],
+    )
+    prob.reference_system = {"H": H, "g": g, "root": t_views[ar, ref]}
     return t_views[ar, ref] - root0, ok[ar, ref], err
 
 

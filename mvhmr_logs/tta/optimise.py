@@ -85,8 +85,11 @@ class _VirtualView:
         candidates = (self.orient6, self.pose6, self.shape, self.root)
         return [p for p in candidates if p is not None and p.requires_grad]
 
+    def values(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor | None]:
+        return self.orient6, self.pose6, self.shape, self.root
+
     def body(self, prob: TTAProblem) -> BodyQuantities:
-        return prob.virtual(self.orient6, self.pose6, self.shape, self.root)
+        return prob.virtual(*self.values())
 
 
 def run_tta(
@@ -253,14 +256,19 @@ def _alternate(
     traces = torch.zeros(prob.batch.num_frames, T, len(TERM_NAMES), device=prob.mask.device)
     for it in range(T + 1):
         last = it == T
+        qv = None
+        if opt_v is not None and 1 <= it < T:  # both halves need grads: one body evaluation for both
+            q, qv = prob.views_and_virtual({**const, **params}, *virtual.values())
+        else:
+            with torch.set_grad_enabled(not last):
+                q = prob.views({**const, **params})
         with torch.set_grad_enabled(not last):
-            q = prob.views({**const, **params})
             lv = prob.view_terms(q, q0)
         loss = lv.sum() if not last else None
         if not last:
             traces[:, it, :n_view] = lv.detach()
         if opt_v is not None and it >= 1:  # step it - 1's virtual half, against the views it updated
-            lvi = prob.virtual_terms(virtual.body(prob), q)
+            lvi = prob.virtual_terms(virtual.body(prob) if qv is None else qv, q)
             traces[:, it - 1, n_view:] = lvi.detach()
             loss = lvi.sum() if loss is None else loss + lvi.sum()
         if loss is None:
@@ -327,6 +335,9 @@ def _result(
         steps=config.steps,
         frame_steps=np.full(batch.num_frames, config.steps, dtype=np.int64),
         final_state={k: v.cpu().numpy() for k, v in final_state.items()},
+        reference_system=None
+        if prob.reference_system is None
+        else {k: v.detach().cpu().numpy() for k, v in prob.reference_system.items()},
         body_model=body_model.name,
         info={"component": backbone.component, "graph": config.graph, "init_strategy": config.init_strategy},
     )

@@ -40,7 +40,9 @@ class TTAResult:
     ``frame_steps`` ``[F]`` the steps each frame ran (``steps`` for all in one run; a warm-started
     sequence mixes them, and ``traces`` is NaN past a frame's steps); ``final_state`` the optimised
     values per frame (``view.<trainable state entry>`` ``[F, V, ...]``, ``virtual.orient6`` /
-    ``.pose6`` / ``.shape``), which later frame sets start warm from (``tta/sequence.py``).
+    ``.pose6`` / ``.shape``), which later frame sets start warm from (``tta/sequence.py``);
+    ``reference_system`` (calibration-free) the reference view's least-squares system of the fused
+    body's root position at its solution: ``H`` ``[F, 3, 3]``, ``g`` ``[F, 3]``, ``root`` ``[F, 3]`` m.
     """
 
     mode: str
@@ -72,6 +74,7 @@ class TTAResult:
     info: dict[str, Any] = field(default_factory=dict)
     frame_steps: np.ndarray | None = None
     final_state: dict[str, np.ndarray] = field(default_factory=dict)
+    reference_system: dict[str, np.ndarray] | None = None
 
     @property
     def num_frames(self) -> int:
@@ -108,7 +111,7 @@ def combine_frames(parts: Sequence[tuple[TTAResult, Sequence[int]]], num_frames:
     longest = max(r.traces.shape[1] for r, _ in parts)
     out: dict[str, Any] = {}
     for f in fields(TTAResult):
-        if f.name in _SHARED or f.name == "final_state":
+        if f.name in _SHARED or f.name in ("final_state", "reference_system"):
             continue
         if f.name == "frame_of_reference":
             names: list[str] = [""] * num_frames
@@ -132,7 +135,15 @@ def combine_frames(parts: Sequence[tuple[TTAResult, Sequence[int]]], num_frames:
         for r, pos in parts:
             full[np.asarray(pos, dtype=np.int64)] = r.final_state[k]
         final_state[k] = full
-    return replace(first, **out, final_state=final_state)
+    systems = None
+    if all(r.reference_system is not None for r, _ in parts):
+        systems = {}
+        for k, proto in first.reference_system.items():  # type: ignore[union-attr]
+            full = np.zeros((num_frames, *proto.shape[1:]), dtype=proto.dtype)
+            for r, pos in parts:
+                full[np.asarray(pos, dtype=np.int64)] = r.reference_system[k]  # type: ignore[index]
+            systems[k] = full
+    return replace(first, **out, final_state=final_state, reference_system=systems)
 
 
 def _frame_array(result: TTAResult, name: str, steps: int) -> np.ndarray:

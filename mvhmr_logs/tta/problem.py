@@ -9,8 +9,8 @@ from collections.abc import Sequence
 
 import torch
 
-from mvhmr_logs.backbones.base import Backbone
-from mvhmr_logs.body.base import BodyModel
+from mvhmr_logs.backbones.base import Backbone, DecodedBody
+from mvhmr_logs.body.base import BodyModel, BodyOutput
 from mvhmr_logs.config import TTAConfig
 from mvhmr_logs.geometry.projection import projection_matrix
 from mvhmr_logs.geometry.rotations import sixd_to_rotmat
@@ -84,6 +84,9 @@ class TTAProblem:
             if links is not None and self.virtual_2d and config.weights.temporal > 0 and links.any
             else None
         )
+        # calibration-free: the reference view's position system after the fit (tta/fused.py), which
+        # tta/sequence.py may smooth over time
+        self.reference_system: dict[str, torch.Tensor] | None = None
         triangulated = (seen.sum(1) >= 2) & self.virtual_2d
         self.virtual_tie = torch.where(
             triangulated, torch.full_like(batch.kp_scale[:, 0], config.virtual_con_triangulated), 1.0
@@ -125,6 +128,9 @@ class TTAProblem:
             layouts=tuple(self.loss_layouts if layouts is None else layouts),
             vertex_ids=self.vertex_ids,
         )
+        return self._view_quantities(dec, out)
+
+    def _view_quantities(self, dec: DecodedBody, out: BodyOutput) -> BodyQuantities:
         verts = None
         if out.vertices is not None:
             # R^T (v − root): root-relative, body frame (row-vector form).
@@ -154,12 +160,10 @@ class TTAProblem:
         L_virtual_2d, its keypoints in the world with the root joint at ``root`` ``[F, 3]`` metres."""
         pose = sixd_to_rotmat(pose6)
         orient = sixd_to_rotmat(orient6)
-        F = pose.shape[0]
-        verts = None
-        keypoints: dict[str, torch.Tensor] = {}
-        joints = None
         with_kp = self.virtual_2d and root is not None
-        if self.vertex_ids != () or with_kp:
+        out = None
+        if self._virtual_posed(root):
+            F = pose.shape[0]
             eye = torch.eye(3, dtype=pose.dtype, device=pose.device).expand(F, 3, 3)
             out = self.body(
                 eye,
@@ -170,10 +174,28 @@ class TTAProblem:
                 layouts=tuple(self.loss_layouts) if with_kp else (),
                 vertex_ids=self.vertex_ids,
             )
+        return self._virtual_quantities(orient, pose, shape, root, out)
+
+    def _virtual_posed(self, root: torch.Tensor | None) -> bool:
+        """Whether the virtual body needs posing at all (vertex terms, or L_virtual_2d's keypoints)."""
+        return self.vertex_ids != () or (self.virtual_2d and root is not None)
+
+    def _virtual_quantities(
+        self,
+        orient: torch.Tensor,
+        pose: torch.Tensor,
+        shape: torch.Tensor,
+        root: torch.Tensor | None,
+        out: BodyOutput | None,
+    ) -> BodyQuantities:
+        verts = None
+        keypoints: dict[str, torch.Tensor] = {}
+        joints = None
+        if out is not None:
             root_body = out.joints[:, :1, :]
             if out.vertices is not None:
                 verts = out.vertices - root_body
-            if with_kp:
+            if self.virtual_2d and root is not None:
                 keypoints = {
                     name: (kp - root_body) @ orient.transpose(-1, -2) + root[:, None]
                     for name, kp in out.keypoints.items()
@@ -189,6 +211,50 @@ class TTAProblem:
             keypoints=keypoints,
             joints=joints,
         )
+
+    def views_and_virtual(
+        self,
+        state: dict[str, torch.Tensor],
+        orient6: torch.Tensor,
+        pose6: torch.Tensor,
+        shape: torch.Tensor,
+        root: torch.Tensor | None,
+    ) -> tuple[BodyQuantities, BodyQuantities]:
+        """``views(state)`` and ``virtual(orient6, pose6, shape, root)`` from one evaluation of the body
+        model over the ``F·V + F`` bodies: a TTA step costs mostly its number of calls, not its size."""
+        if not self._virtual_posed(root):
+            return self.views(state), self.virtual(orient6, pose6, shape, root)
+        dec = self.backbone.decode(state)
+        pose, orient = sixd_to_rotmat(pose6), sixd_to_rotmat(orient6)
+        F, V = self.batch.num_frames, self.batch.num_views
+        eye = torch.eye(3, dtype=pose.dtype, device=pose.device).expand(F, 3, 3)
+        n = F * V
+        lead = dec.global_orient.shape[:2]
+        out = self.body(
+            torch.cat([dec.global_orient.reshape(n, 3, 3), eye]),
+            torch.cat([dec.body_pose.reshape(n, *dec.body_pose.shape[2:]), pose]),
+            torch.cat([dec.shape.reshape(n, -1), shape.to(dec.shape.dtype)]),
+            torch.cat([dec.transl.reshape(n, 3), torch.zeros_like(dec.transl.reshape(n, 3)[:F])]),
+            rotation="rotmat",
+            layouts=tuple(self.loss_layouts),
+            vertex_ids=self.vertex_ids,
+        )
+
+        def part(x: torch.Tensor | None, views: bool) -> torch.Tensor | None:
+            if x is None:
+                return None
+            return x[:n].reshape(*lead, *x.shape[1:]) if views else x[n:]
+
+        split = [
+            BodyOutput(
+                joints=part(out.joints, views),
+                vertices=part(out.vertices, views),
+                keypoints={k: part(v, views) for k, v in out.keypoints.items()},
+            )
+            for views in (True, False)
+        ]
+        virtual = self._virtual_quantities(orient, pose, shape, root, split[1])
+        return self._view_quantities(dec, split[0]), virtual
 
     def view_terms(self, q: BodyQuantities, q0: BodyQuantities) -> torch.Tensor:
         groups = [g for g in self.groups if g[0] in self.loss_layouts]

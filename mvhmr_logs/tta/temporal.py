@@ -34,7 +34,8 @@ class TemporalLinks:
     ``prev`` / ``next`` ``[F]`` int64: the position of the same person's previous / next frame set
     among the batch's ``F`` frames followed by the ``anchors`` (``F + a`` is anchor ``a``), −1 where
     none; ``dt_prev`` / ``dt_next`` ``[F]`` seconds between the stamps (0 where none); ``anchors``
-    ``[A, J, 3]`` world metres, constant joints of frame sets before the batch.
+    ``[A, J, 3]`` world metres, constant joints of frame sets before the batch; ``centres`` ``[F]``
+    bool, the frames the term is centred on (default: every frame with both neighbours).
     """
 
     prev: torch.Tensor
@@ -42,16 +43,23 @@ class TemporalLinks:
     dt_prev: torch.Tensor
     dt_next: torch.Tensor
     anchors: torch.Tensor
+    centres: torch.Tensor | None = None
 
     def to(self, device: torch.device | str) -> TemporalLinks:
-        return TemporalLinks(
-            *(x.to(device) for x in (self.prev, self.next, self.dt_prev, self.dt_next, self.anchors))
-        )
+        centres = None if self.centres is None else self.centres.to(device)
+        moved = (x.to(device) for x in (self.prev, self.next, self.dt_prev, self.dt_next, self.anchors))
+        return TemporalLinks(*moved, centres=centres)
+
+    @property
+    def tied(self) -> torch.Tensor:
+        """``[F]`` bool: the frames the term is centred on (both neighbours, and a centre)."""
+        both = (self.prev >= 0) & (self.next >= 0)
+        return both if self.centres is None else both & self.centres
 
     @property
     def any(self) -> bool:
-        """Whether any frame has both neighbours (the term is not zero everywhere)."""
-        return bool(((self.prev >= 0) & (self.next >= 0)).any())
+        """Whether the term is not zero everywhere."""
+        return bool(self.tied.any())
 
 
 def link_frames(
@@ -102,7 +110,7 @@ def acceleration_term(joints: torch.Tensor, links: TemporalLinks) -> torch.Tenso
     """Mean over joints of ‖a‖ · Δt_ref² (metres) per frame ``[F]`` for joints ``[F, J, 3]`` world
     metres (module docstring); 0 for a frame without both neighbours."""
     every = joints if links.anchors.shape[0] == 0 else torch.cat([joints, links.anchors.to(joints.dtype)], 0)
-    both = (links.prev >= 0) & (links.next >= 0)
+    both = links.tied
     p = every[links.prev.clamp_min(0)]
     n = every[links.next.clamp_min(0)]
     dtp = links.dt_prev.to(joints.dtype).clamp_min(1e-6)[:, None, None]
@@ -112,3 +120,34 @@ def acceleration_term(joints: torch.Tensor, links: TemporalLinks) -> torch.Tenso
     value = (second * second).sum(-1).mean(-1) / SCALE_M
 
     return torch.where(both, value, torch.zeros_like(value))
+
+
+def smooth_positions(H: np.ndarray, g: np.ndarray, links: TemporalLinks, weight: float) -> np.ndarray:
+    """Positions ``[F, 3]`` (metres) minimising ``Σ_f (x_fᵀ H_f x_f − 2 g_fᵀ x_f)`` (each frame's own
+    least-squares system, ``H`` ``[F, 3, 3]``, ``g`` ``[F, 3]``) plus ``weight`` × Σ_f s_f ‖a_f Δt_ref²‖²,
+    ``a_f`` the acceleration of the linked frames (module docstring; ``links`` without anchors) and
+    ``s_f = trace(H_f) / 3`` that frame's stiffness, so a ``weight`` of 1 prices a metre of second
+    difference like a metre of error in the frame's own fit. One sparse-in-time linear solve (dense
+    here: 3F unknowns)."""
+    F = H.shape[0]
+    A = np.zeros((3 * F, 3 * F))
+    b = g.reshape(-1).astype(np.float64).copy()
+    for f in range(F):
+        A[3 * f : 3 * f + 3, 3 * f : 3 * f + 3] += H[f]
+    stiffness = np.trace(H, axis1=1, axis2=2) / 3.0
+    prev, nxt = links.prev.numpy(), links.next.numpy()
+    dtp, dtn = links.dt_prev.double().numpy(), links.dt_next.double().numpy()
+    eye = np.eye(3)
+    tied = links.tied.numpy()
+    for f in range(F):
+        p, n = int(prev[f]), int(nxt[f])
+        if not tied[f] or p >= F or n >= F:
+            continue
+        c_n = 2.0 / (dtn[f] * (dtp[f] + dtn[f]))
+        c_p = 2.0 / (dtp[f] * (dtp[f] + dtn[f]))
+        coeffs = {p: c_p, f: -(c_p + c_n), n: c_n}
+        w = weight * stiffness[f] * REFERENCE_INTERVAL_S**4
+        for i, ci in coeffs.items():
+            for j, cj in coeffs.items():
+                A[3 * i : 3 * i + 3, 3 * j : 3 * j + 3] += w * ci * cj * eye
+    return np.linalg.solve(A, b).reshape(F, 3)

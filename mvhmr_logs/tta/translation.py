@@ -48,33 +48,67 @@ def solve_translation(
     Computed in float64; returns the dtype of ``points``.
     """
     dt = points.dtype
-    P, Rd, tc, m, w = (x.double() for x in (points, R, t_cam, rays, weight))
+    system = _System(points, R, t_cam, rays, weight)
     t = t_prior.double()
-    a_x = Rd[..., 0, :] - m[..., 0:1] * Rd[..., 2, :]  # [B, N, 3]
-    a_y = Rd[..., 1, :] - m[..., 1:2] * Rd[..., 2, :]
-    A = torch.stack([a_x, a_y], dim=-2)  # [B, N, 2, 3]
-    c = torch.stack([tc[..., 0] - m[..., 0] * tc[..., 2], tc[..., 1] - m[..., 1] * tc[..., 2]], dim=-1)
-    b = -(A @ P[..., None])[..., 0] - c  # [B, N, 2]
-    n_eq = 2 * (w > 0).sum(-1)
-    ok = n_eq >= MIN_EQUATIONS
-    eye = torch.eye(3, dtype=A.dtype, device=A.device)
+    ok = system.n_eq >= MIN_EQUATIONS
     for _ in range(iters):
-        x_cam = (Rd @ (P + t[:, None])[..., None])[..., 0] + tc  # [B, N, 3]
-        z = x_cam[..., 2].clamp_min(0.05)
-        r_m = (A @ t[:, None, :, None])[..., 0] - b  # [B, N, 2], ≈ z · normalised error: metres
-        r_m = torch.linalg.vector_norm(r_m, dim=-1)
-        huber = (HUBER_M / r_m.clamp_min(1e-12)).clamp(max=1.0)
-        wi = (w * huber / (z * z))[..., None, None]  # squared weight of each equation
-        H = (A.transpose(-1, -2) @ (wi * A)).sum(1)  # [B, 3, 3]
-        g = (A.transpose(-1, -2) @ (wi[..., 0] * b)[..., None])[..., 0].sum(1)  # [B, 3]
-        scale = H.diagonal(dim1=-2, dim2=-1).sum(-1).clamp_min(1e-30)
-        H = H + 1e-9 * scale[:, None, None] * eye
+        H, g = system.normal_equations(t)
         t_new = torch.linalg.solve(H, g[..., None])[..., 0]
         t = torch.where(ok[:, None], t_new, t)
     finite = torch.isfinite(t).all(-1)
     ok = ok & finite
     t = torch.where(ok[:, None], t, t_prior.double())
     return t.to(dt), ok
+
+
+def normal_equations(
+    points: torch.Tensor,
+    R: torch.Tensor,
+    t_cam: torch.Tensor,
+    rays: torch.Tensor,
+    weight: torch.Tensor,
+    t: torch.Tensor,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The re-weighted least-squares system ``H t = g`` (``[B, 3, 3]``, ``[B, 3]``, float64) at ``t``
+    (arguments as ``solve_translation``'s): what one more round would solve, so that a caller can add
+    terms of its own (the temporal smoothing of calibration-free positions, ``tta/temporal.py``)."""
+    return _System(points, R, t_cam, rays, weight).normal_equations(t.double())
+
+
+class _System:
+    """The linear pinhole constraints of the module docstring, in float64."""
+
+    def __init__(
+        self,
+        points: torch.Tensor,
+        R: torch.Tensor,
+        t_cam: torch.Tensor,
+        rays: torch.Tensor,
+        weight: torch.Tensor,
+    ) -> None:
+        P, Rd, tc, m, w = (x.double() for x in (points, R, t_cam, rays, weight))
+        a_x = Rd[..., 0, :] - m[..., 0:1] * Rd[..., 2, :]  # [B, N, 3]
+        a_y = Rd[..., 1, :] - m[..., 1:2] * Rd[..., 2, :]
+        self.A = torch.stack([a_x, a_y], dim=-2)  # [B, N, 2, 3]
+        c = torch.stack([tc[..., 0] - m[..., 0] * tc[..., 2], tc[..., 1] - m[..., 1] * tc[..., 2]], dim=-1)
+        self.b = -(self.A @ P[..., None])[..., 0] - c  # [B, N, 2]
+        self.P, self.R, self.tc, self.w = P, Rd, tc, w
+        self.n_eq = 2 * (w > 0).sum(-1)
+        self.eye = torch.eye(3, dtype=self.A.dtype, device=self.A.device)
+
+    def normal_equations(self, t: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        A, b = self.A, self.b
+        x_cam = (self.R @ (self.P + t[:, None])[..., None])[..., 0] + self.tc  # [B, N, 3]
+        z = x_cam[..., 2].clamp_min(0.05)
+        r_m = (A @ t[:, None, :, None])[..., 0] - b  # [B, N, 2], ≈ z · normalised error: metres
+        r_m = torch.linalg.vector_norm(r_m, dim=-1)
+        huber = (HUBER_M / r_m.clamp_min(1e-12)).clamp(max=1.0)
+        wi = (self.w * huber / (z * z))[..., None, None]  # squared weight of each equation
+        H = (A.transpose(-1, -2) @ (wi * A)).sum(1)  # [B, 3, 3]
+        g = (A.transpose(-1, -2) @ (wi[..., 0] * b)[..., None])[..., 0].sum(1)  # [B, 3]
+        scale = H.diagonal(dim1=-2, dim2=-1).sum(-1).clamp_min(1e-30)
+        H = H + 1e-9 * scale[:, None, None] * self.eye
+        return H, g
 
 
 def rays_from_pixels(uv: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
