@@ -11,7 +11,6 @@ import pytest
 import rerun as rr
 from pipeline_scene import FRAMES, NO_PERSON, ONE_VIEW, STEPS, scene_options, write_scene
 
-from mvhmr_logs.config import tta_defaults
 from mvhmr_logs.errors import ConfigError
 from mvhmr_logs.export.chunked import read_record
 from mvhmr_logs.export.rrd import rows_per_entity
@@ -71,9 +70,9 @@ def test_tracks_schema_rows_and_values(full_run) -> None:
     ):
         assert np.all(np.isfinite(np.asarray(_flat(table.column(name).to_pylist()), dtype=float))), name
     assert set(table.column("frame_of_reference").to_pylist()) == {"world"}
-    # chunks of 2 frame sets, each frame set an anchor of its person's track (tta/sequence.py): fitted cold,
-    # then again tied to its neighbours (the warm steps, at most STEPS)
-    steps = STEPS + min(tta_defaults("blazepose-fit").warm_steps, STEPS)
+    # chunks of 2 frame sets: each frame set an anchor of its person's track (tta/sequence.py), fitted
+    # cold, and none with a neighbour either side in its chunk for the temporal term to tie it to
+    steps = STEPS
     assert table.column("tta_steps").to_pylist() == [steps] * len(frames)
     run = result.run
     assert run["status"] == "complete"
@@ -251,7 +250,6 @@ def test_config_file_and_flags(tmp_path) -> None:
 
 
 def test_config_file_tta_table(tmp_path) -> None:
-    from mvhmr_logs.config import tta_defaults
 
     cfg = tmp_path / "run.toml"
     cfg.write_text("steps = 5\n[tta]\nlr = 0.01\n[tta.weights]\nvirtual_2d = 0.0\nkp = 3\n")

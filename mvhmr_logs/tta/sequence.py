@@ -12,12 +12,13 @@ person, in stamp order:
    fit of the person's last frame set before the chunk (``Converged``, the chunk record's) counts as
    an anchor, so a chunk boundary, a resumed run and a distributed share whose chunk before is done
    all start warm (a share whose chunk before is still being fitted elsewhere starts cold).
-3. With the temporal term on (``weights.temporal`` > 0), the second batch holds the anchors too
-   (from their converged fit) and every frame is tied to its neighbours, the last frame set before
-   the chunk included (as constant joints). Calibration-free runs, whose fused body has no world
-   position to tie, tie instead each person's position in the reference camera after the fit: one
-   linear solve over the chunk of every frame's own position system plus the acceleration penalty
-   (``temporal.smooth_positions``).
+3. With the temporal term on (``weights.temporal`` > 0), each frame whose 2D lies near the straight
+   blend of its neighbours' (``_smooth_centres``) is tied to them, the last frame set before the
+   chunk included (as constant joints), and the second batch also holds the anchors among those
+   frames and their neighbours (from their converged fit). Calibration-free runs, whose fused body
+   has no world position to tie, tie instead each person's position in the reference camera after
+   the fit: one linear solve over the chunk of every frame's own position system plus the
+   acceleration penalty (``temporal.smooth_positions``).
 
 With ``warm_steps`` 0 and the temporal term off this is ``run_tta`` itself, frame for frame.
 """
@@ -190,7 +191,12 @@ def _fit(
         if anchors
         else None
     )
-    second = [f for f in range(F) if f not in set(anchors)] if not tied else list(range(F))
+    second = [f for f in range(F) if f not in set(anchors)]
+    if links is not None:  # and the anchors the term ties, or ties to
+        tied_frames = links.tied.nonzero()[:, 0].tolist()
+        near_tied = {int(x) for f in tied_frames for x in (links.prev[f], links.next[f]) if 0 <= int(x) < F}
+        second = sorted(set(second) | set(tied_frames) | near_tied)
+        links = links.subset(second)
     if not second:
         assert cold is not None
         return cold, _last_fits(cold, batch, persons, stamps, carried)
@@ -212,7 +218,7 @@ def _fit(
     parts: list[tuple[TTAResult, Sequence[int]]] = [] if cold is None else [(cold, anchors)]
     parts.append((warm, second))
     result = combine_frames(parts, F)
-    if tied and cold is not None:  # the anchors ran both: their steps and traces are the two runs'
+    if tied and cold is not None:  # the tied anchors ran both: their steps and traces are the two runs'
         _append_runs(result, cold, anchors, warm, second)
     return result, _last_fits(result, batch, persons, stamps, carried)
 
@@ -527,7 +533,8 @@ def _last_fits(
 def _append_runs(
     result: TTAResult, cold: TTAResult, anchors: Sequence[int], warm: TTAResult, second: Sequence[int]
 ) -> None:
-    """In place: the anchors' steps and traces are their cold run's followed by the warm one's."""
+    """In place: the steps and traces of the anchors in ``second`` are their cold run's followed by
+    the warm one's."""
     where = {f: i for i, f in enumerate(second)}
     total = cold.traces.shape[1] + warm.traces.shape[1]
     traces = np.full(
@@ -538,6 +545,8 @@ def _append_runs(
     traces[:, : result.traces.shape[1]] = result.traces
     steps = np.asarray(result.frame_steps).copy()
     for i, f in enumerate(anchors):
+        if f not in where:
+            continue
         j = where[f]
         traces[f, : cold.steps] = cold.traces[i]
         traces[f, cold.steps : cold.steps + warm.steps] = warm.traces[j]

@@ -50,6 +50,30 @@ class TemporalLinks:
         moved = (x.to(device) for x in (self.prev, self.next, self.dt_prev, self.dt_next, self.anchors))
         return TemporalLinks(*moved, centres=centres)
 
+    def subset(self, keep: Sequence[int]) -> TemporalLinks:
+        """The links among the frames ``keep`` (positions, ascending; every tied frame and its
+        neighbours among them), renumbered; the anchors stay after them."""
+        F = self.prev.shape[0]
+        where = torch.full((F + self.anchors.shape[0],), -1, dtype=torch.int64)
+        where[torch.as_tensor(list(keep), dtype=torch.int64)] = torch.arange(len(keep))
+        where[F:] = len(keep) + torch.arange(self.anchors.shape[0])
+        idx = torch.as_tensor(list(keep), dtype=torch.int64)
+        tied = self.tied[idx]
+
+        def renumbered(x: torch.Tensor) -> torch.Tensor:
+            out = torch.where(x[idx] >= 0, where[x[idx].clamp_min(0)], -1)
+            assert bool((out[tied] >= 0).all()), "a tied frame's neighbour was left out"
+            return out
+
+        return TemporalLinks(
+            renumbered(self.prev),
+            renumbered(self.next),
+            self.dt_prev[idx],
+            self.dt_next[idx],
+            self.anchors,
+            tied,
+        )
+
     @property
     def tied(self) -> torch.Tensor:
         """``[F]`` bool: the frames the term is centred on (both neighbours, and a centre)."""
