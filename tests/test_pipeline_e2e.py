@@ -11,6 +11,7 @@ import pytest
 import rerun as rr
 from pipeline_scene import FRAMES, NO_PERSON, ONE_VIEW, STEPS, scene_options, write_scene
 
+from mvhmr_logs.config import tta_defaults
 from mvhmr_logs.errors import ConfigError
 from mvhmr_logs.export.chunked import read_record
 from mvhmr_logs.export.rrd import rows_per_entity
