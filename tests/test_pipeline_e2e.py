@@ -251,7 +251,6 @@ def test_config_file_and_flags(tmp_path) -> None:
 
 
 def test_config_file_tta_table(tmp_path) -> None:
-
     cfg = tmp_path / "run.toml"
     cfg.write_text("steps = 5\n[tta]\nlr = 0.01\n[tta.weights]\nvirtual_2d = 0.0\nkp = 3\n")
     opts = load_options(tmp_path / "x.mcap", {}, cfg)
