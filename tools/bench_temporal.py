@@ -92,18 +92,12 @@ def process(path: Path, out: Path, old: bool, extra: tuple[str, ...] = ()) -> tu
 
 def truth_errors(tracks: Path, truth: dict, body: Any) -> dict[str, Any]:
     """MPJPE, PA-MPJPE and the acceleration error (mm) per true person, rows matched as score_people does."""
-    from mvhmr_logs.eval.demo import _skeletons, score_people
+    from mvhmr_logs.eval.demo import matched_rows, score_people
 
     scores = score_people(tracks, truth, body)
     people = [truth["frames"], *truth.get("other_people", [])]
-    by_frame = [{f["frame_index"]: f for f in frames} for frames in people]
     matched: list[dict[int, tuple[np.ndarray, np.ndarray]]] = [{} for _ in people]
-    for row in pq.read_table(tracks).to_pylist():
-        candidates = [(k, f[row["frame_index"]]) for k, f in enumerate(by_frame) if row["frame_index"] in f]
-        if not candidates:
-            continue
-        pairs = [(k, *_skeletons(row, frame, truth, body)) for k, frame in candidates]
-        k, pred, gt = min(pairs, key=lambda kpg: float(np.linalg.norm(kpg[1] - kpg[2], axis=1).mean()))
+    for k, row, pred, gt in matched_rows(pq.read_table(tracks).to_pylist(), truth, body):
         matched[k][row["frame_index"]] = (pred, gt)
     accel = []
     for rows in matched:

@@ -35,6 +35,7 @@ from __future__ import annotations
 import json
 import time
 from collections import Counter
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -268,15 +269,9 @@ def score_people(tracks_path: str | Path, truth: dict, body: BodyModel) -> dict:
     import pyarrow.parquet as pq
 
     people = [truth["frames"], *truth.get("other_people", [])]
-    by_frame = [{f["frame_index"]: f for f in frames} for frames in people]
     errors: list[list[tuple[float, float]]] = [[] for _ in people]
     ids: list[Counter] = [Counter() for _ in people]
-    for row in pq.read_table(tracks_path).to_pylist():
-        candidates = [(k, f[row["frame_index"]]) for k, f in enumerate(by_frame) if row["frame_index"] in f]
-        if not candidates:
-            continue
-        pairs = [(k, *_skeletons(row, frame, truth, body)) for k, frame in candidates]
-        k, pred, gt = min(pairs, key=lambda kpg: float(np.linalg.norm(kpg[1] - kpg[2], axis=1).mean()))
+    for k, row, pred, gt in matched_rows(pq.read_table(tracks_path).to_pylist(), truth, body):
         errors[k].append(_errors_mm(pred, gt, body))
         ids[k][row["person_id"]] += 1
     out = []
@@ -293,6 +288,23 @@ def score_people(tracks_path: str | Path, truth: dict, body: BodyModel) -> dict:
         )
     switches = sum(sum(c.values()) - max(c.values()) for c in ids if c)
     return {"people": out, "id_switches": int(switches)}
+
+
+def matched_rows(
+    rows: list[dict], truth: dict, body: BodyModel
+) -> Iterator[tuple[int, dict, np.ndarray, np.ndarray]]:
+    """Each track row with the true person nearest it in its frame set (mean joint distance):
+    ``(person, row, predicted skeleton, true skeleton)``, both in the row's frame (m); rows of frame
+    sets no true person is in are left out."""
+    people = [truth["frames"], *truth.get("other_people", [])]
+    by_frame = [{f["frame_index"]: f for f in frames} for frames in people]
+    for row in rows:
+        candidates = [(k, f[row["frame_index"]]) for k, f in enumerate(by_frame) if row["frame_index"] in f]
+        if not candidates:
+            continue
+        pairs = [(k, *_skeletons(row, frame, truth, body)) for k, frame in candidates]
+        k, pred, gt = min(pairs, key=lambda kpg: float(np.linalg.norm(kpg[1] - kpg[2], axis=1).mean()))
+        yield k, row, pred, gt
 
 
 def _skeletons(row: dict, truth_frame: dict, truth: dict, body: BodyModel) -> tuple[np.ndarray, np.ndarray]:

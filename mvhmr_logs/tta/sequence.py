@@ -113,20 +113,12 @@ def fit_sequence(
     """TTA of a chunk whose frame ``f`` is person ``persons[f]`` stamped ``timestamps_ns[f]`` (module
     docstring) → the result (frame ``f`` as in ``batch``) and, per person, the converged fit of their
     last frame set, which the next chunk starts from. ``before``: that of the chunk before."""
-    result, fits = _fit(
-        backbone,
-        body_model,
-        batch,
-        config,
-        persons=persons,
-        timestamps_ns=timestamps_ns,
-        mode=mode,
-        device=device,
-        before=before,
-    )
+    stamps = np.asarray(timestamps_ns, dtype=np.int64)
+    models = (backbone, body_model, mode, device)
+    result, fits = _fit(models, batch, config, persons, stamps, dict(before or {}))
     if mode != "calibrated" and config.weights.temporal > 0 and result.reference_system is not None:
         _smooth_positions(result, persons, timestamps_ns, config)
-        fits = _last_fits(result, batch, persons, np.asarray(timestamps_ns, dtype=np.int64), fits)
+        fits = _last_fits(result, batch, persons, stamps, fits)
     return result, fits
 
 
@@ -153,21 +145,17 @@ def _smooth_positions(
 
 
 def _fit(
-    backbone: Backbone,
-    body_model: BodyModel,
+    models: tuple[Backbone, BodyModel, str, torch.device | str],
     batch: TTABatch,
     config: TTAConfig,
-    *,
     persons: Sequence[int],
-    timestamps_ns: Sequence[int],
-    mode: str = "calibrated",
-    device: torch.device | str = "cpu",
-    before: Mapping[int, Converged] | None = None,
+    stamps: np.ndarray,
+    before: dict[int, Converged],
 ) -> tuple[TTAResult, dict[int, Converged]]:
-    before = dict(before or {})
+    """``fit_sequence`` but the calibration-free smoothing; ``models``: backbone, body model, mode, device."""
+    backbone, body_model, mode, device = models
     F = batch.num_frames
     frames = batch.frame_indices.cpu().numpy().astype(np.int64)
-    stamps = np.asarray(timestamps_ns, dtype=np.int64)
     tied = ties_over_time(config, mode)
     if config.warm_steps <= 0 and not tied:
         result = run_tta(backbone, body_model, batch, config, mode=mode, device=device)
