@@ -94,7 +94,7 @@ class TTAConfig:
     warm_steps: int = 0
     warm_every: int = 8
     # An anchor's neighbours start warm only while their 2D looks like the straight-line blend of the
-    # anchors' 2D: 90 % of the points within this many box sides (tta/sequence.py's ``_anchors``).
+    # anchors' 2D: 90 % of the points within this many box sides (``tta/anchors.place_anchors``).
     warm_motion: float = 0.03
     # Ours (0 = the paper's constant rate after the warm-up): the learning rate falls linearly to zero
     # over this share of the last steps.

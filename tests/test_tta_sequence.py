@@ -13,9 +13,11 @@ from mvhmr_logs.backbones.params import ExplicitParamsBackbone
 from mvhmr_logs.config import tta_defaults
 from mvhmr_logs.eval.tta_scenes import make_motion_scene
 from mvhmr_logs.tta import build_batch, run_tta
+from mvhmr_logs.tta.anchors import observed_2d, place_anchors
 from mvhmr_logs.tta.output import combine_frames
-from mvhmr_logs.tta.sequence import _anchors, _observed, carry_from_json, carry_to_json, fit_sequence
+from mvhmr_logs.tta.sequence import fit_sequence
 from mvhmr_logs.tta.temporal import REFERENCE_INTERVAL_S, SCALE_M, acceleration_term, link_frames
+from mvhmr_logs.tta.warm import carry_from_json, carry_to_json
 
 FRAMES = 12
 COLD_STEPS = 80
@@ -80,14 +82,14 @@ def test_anchors_every_k_frames_after_a_gap_and_from_the_carried_fit(anny_body, 
     frames = np.concatenate([batch.frame_indices.numpy()[:10], np.arange(20, 23)])
     persons = [0] * 13
     slow = config.with_overrides(warm_every=4, warm_motion=1.0)
-    seen = _observed(batch)
-    assert _anchors(persons, frames, np.asarray(stamps), {}, slow, seen) == [0, 4, 8, 9, 10, 12]
+    seen = observed_2d(batch)
+    assert place_anchors(persons, frames, np.asarray(stamps), {}, slow, seen) == [0, 4, 8, 9, 10, 12]
     (before,) = carry_from_json(
         {"0": {"frame_index": -2, "timestamp_ns": -round(2e9 / 30), "views": {}, "virtual": {}, "joints": []}}
     ).values()
-    assert _anchors(persons, frames, np.asarray(stamps), {0: before}, slow, seen) == [2, 6, 9, 10, 12]
+    assert place_anchors(persons, frames, np.asarray(stamps), {0: before}, slow, seen) == [2, 6, 9, 10, 12]
     fast = config.with_overrides(warm_every=4, warm_motion=1e-4)
-    assert _anchors(persons, frames, np.asarray(stamps), {}, fast, seen) == list(range(13))
+    assert place_anchors(persons, frames, np.asarray(stamps), {}, fast, seen) == list(range(13))
 
 
 def test_warm_frames_reach_the_cold_fit_in_a_quarter_of_the_steps(anny_body, backbone, scene, config):

@@ -53,7 +53,7 @@ from mvhmr_logs.pipeline.stages import (
 from mvhmr_logs.pipeline.visuals import log_chunk, log_stitched_people
 from mvhmr_logs.settings import ProcessOptions
 from mvhmr_logs.track.trackers import stitching_info
-from mvhmr_logs.tta.sequence import carry_to_json
+from mvhmr_logs.tta.warm import carry_to_json
 from mvhmr_logs.types import FrameSet
 
 log = logging.getLogger(__name__)

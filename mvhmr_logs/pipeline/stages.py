@@ -41,7 +41,8 @@ from mvhmr_logs.track.stitching import SEGMENT_KEY
 from mvhmr_logs.track.trackers import make_tracker
 from mvhmr_logs.tta.batch import build_batch
 from mvhmr_logs.tta.output import TTAResult
-from mvhmr_logs.tta.sequence import Converged, carry_from_json, fit_sequence
+from mvhmr_logs.tta.sequence import fit_sequence
+from mvhmr_logs.tta.warm import Converged, carry_from_json
 from mvhmr_logs.types import (
     BodyTrackRow,
     CameraModel,

@@ -13,7 +13,7 @@ person, in stamp order:
    an anchor, so a chunk boundary, a resumed run and a distributed share whose chunk before is done
    all start warm (a share whose chunk before is still being fitted elsewhere starts cold).
 3. With the temporal term on (``weights.temporal`` > 0), each frame whose 2D lies near the straight
-   blend of its neighbours' (``_smooth_centres``) is tied to them, the last frame set before the
+   blend of its neighbours' (``anchors.smooth_centres``) is tied to them, the last frame set before the
    chunk included (as constant joints), and the second batch also holds the anchors among those
    frames and their neighbours (from their converged fit). Calibration-free runs, whose fused body
    has no world position to tie, tie instead each person's position in the reference camera after
@@ -26,8 +26,6 @@ With ``warm_steps`` 0 and the temporal term off this is ``run_tta`` itself, fram
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
-from typing import Any
 
 import numpy as np
 import torch
@@ -35,67 +33,15 @@ import torch
 from mvhmr_logs.backbones.base import Backbone
 from mvhmr_logs.body.base import BodyModel
 from mvhmr_logs.config import TTAConfig
+from mvhmr_logs.tta.anchors import observed_2d, place_anchors, smooth_centres, track_positions
 from mvhmr_logs.tta.batch import TTABatch
 from mvhmr_logs.tta.optimise import run_tta
 from mvhmr_logs.tta.output import TTAResult, combine_frames
-from mvhmr_logs.tta.temporal import TemporalLinks, link_frames, smooth_positions
-from mvhmr_logs.tta.warm import WarmStart
+from mvhmr_logs.tta.temporal import link_frames, smooth_positions
+from mvhmr_logs.tta.warm import Converged, WarmStart
 
 VIEW_PREFIX, VIRTUAL_PREFIX = "view.", "virtual."
 SKELETON_FROM = 17  # joints3d: the 17 COCO keypoints, then the skeleton joints (tta/fused.py)
-
-
-@dataclass
-class Converged:
-    """One person's converged fit at one frame set, what the frame sets after it start from.
-
-    ``frame_index``, ``timestamp_ns``: the frame set's; ``views``: camera → the optimised value of
-    each trainable state entry of that view (one view's arrays); ``virtual``: the virtual view's
-    optimised values (``orient6``: ``[6]`` body→world, or camera → ``[6]`` calibration-free, under
-    ``orient6.<camera>``; ``pose6`` ``[J, 6]``; ``shape`` ``[S]``); ``joints`` ``[J, 3]`` the fused
-    skeleton joints in the output frame (the temporal term's constant neighbour), metres; ``seen``:
-    camera → the 2D points fitted there ``[K, 4]`` (u, v px, weight, the subject's box side px), what
-    the next chunk's anchors are placed by (``_anchors``).
-    """
-
-    frame_index: int
-    timestamp_ns: int
-    views: dict[str, dict[str, np.ndarray]]
-    virtual: dict[str, np.ndarray]
-    joints: np.ndarray
-    seen: dict[str, np.ndarray] = field(default_factory=dict)
-
-    def to_json(self) -> dict[str, Any]:
-        return {
-            "frame_index": self.frame_index,
-            "timestamp_ns": self.timestamp_ns,
-            "views": {c: {k: v.tolist() for k, v in s.items()} for c, s in self.views.items()},
-            "virtual": {k: v.tolist() for k, v in self.virtual.items()},
-            "joints": self.joints.tolist(),
-            "seen": {c: v.tolist() for c, v in self.seen.items()},
-        }
-
-    @staticmethod
-    def from_json(d: Mapping[str, Any]) -> Converged:
-        return Converged(
-            frame_index=int(d["frame_index"]),
-            timestamp_ns=int(d["timestamp_ns"]),
-            views={
-                c: {k: np.asarray(v, dtype=np.float32) for k, v in s.items()} for c, s in d["views"].items()
-            },
-            virtual={k: np.asarray(v, dtype=np.float32) for k, v in d["virtual"].items()},
-            joints=np.asarray(d["joints"], dtype=np.float64),
-            seen={c: np.asarray(v, dtype=np.float64) for c, v in d.get("seen", {}).items()},
-        )
-
-
-def carry_to_json(carry: Mapping[int, Converged]) -> dict[str, Any]:
-    """A person id → ``Converged`` map as JSON (a chunk record's)."""
-    return {str(p): c.to_json() for p, c in carry.items()}
-
-
-def carry_from_json(d: Mapping[str, Any] | None) -> dict[int, Converged]:
-    return {int(p): Converged.from_json(c) for p, c in (d or {}).items()}
 
 
 def fit_sequence(
@@ -163,15 +109,15 @@ def _fit(
     max_gap_ns = config.temporal_max_gap_s * 1e9
     carried = before
     before = {p: c for p, c in before.items() if p in set(persons)}
-    seen = _observed(batch)
-    anchors = _anchors(persons, frames, stamps, before, config, seen)
+    seen = observed_2d(batch)
+    anchors = place_anchors(persons, frames, stamps, before, config, seen)
     if config.warm_steps <= 0:  # tied only: every frame cold, in one batch
         anchors = list(range(F))
     links = None
     if tied:  # every frame in the second batch, each tied where the 2D says its motion is smooth
         near = {p: (c.timestamp_ns, c.joints) for p, c in before.items()}
         links = link_frames(persons, frames.tolist(), stamps.tolist(), config.temporal_max_gap_s, near)
-        links.centres = torch.as_tensor(_smooth_centres(links, seen, frames, persons, before, config))
+        links.centres = torch.as_tensor(smooth_centres(links, seen, frames, persons, before, config))
         if not links.any:  # a fast swing in every frame set: nothing to tie
             tied, links = False, None
     cold = (
@@ -219,158 +165,6 @@ def ties_over_time(config: TTAConfig, mode: str) -> bool:
         and config.weights.virtual_2d > 0
         and config.use_virtual_view
         and config.init_strategy != "none"
-    )
-
-
-def _anchors(
-    persons: Sequence[int],
-    frames: np.ndarray,
-    stamps: np.ndarray,
-    before: Mapping[int, Converged],
-    config: TTAConfig,
-    seen: _Observed,
-) -> list[int]:
-    """The frame positions fitted cold (module docstring, 1.), in position order. Per person and run
-    of frame sets without a gap: the first (unless the fit before the chunk is close), then each next
-    anchor as far on as the 2D allows, at most ``warm_every`` frames: every frame set between two
-    anchors must look, in every view that sees it, like the straight-line blend of the anchors' 2D
-    (90 % of its points within ``warm_motion`` box sides), so a fast swing of the arms gets anchors
-    close together and a slow walk few. The last frame set of a run is an anchor, so every other
-    lies between two fits."""
-    max_gap_ns = config.temporal_max_gap_s * 1e9
-    out: list[int] = []
-    for person in sorted(set(persons)):
-        track = _track(persons, frames, stamps, person)
-        runs: list[list[int]] = [[track[0]]]
-        for a, b in zip(track, track[1:], strict=False):
-            (runs[-1].append(b) if stamps[b] - stamps[a] <= max_gap_ns else runs.append([b]))
-        for n, run in enumerate(runs):
-            carried = before.get(person) if n == 0 else None
-            if carried is not None and stamps[run[0]] - carried.timestamp_ns > max_gap_ns:
-                carried = None
-            start: int | Converged = carried if carried is not None else run[0]
-            i = -1 if carried is not None else 0
-            if carried is None:
-                out.append(run[0])
-            while i < len(run) - 1:
-                j = i + 1
-                while j + 1 < len(run) and _blends(seen, start, run, i, j + 1, frames, config):
-                    j += 1
-                out.append(run[j])
-                start, i = run[j], j
-    return sorted(out)
-
-
-def _blends(
-    seen: _Observed,
-    start: int | Converged,
-    run: Sequence[int],
-    i: int,
-    j: int,
-    frames: np.ndarray,
-    config: TTAConfig,
-) -> bool:
-    """Whether ``run[j]`` may be the next anchor after ``start`` (``run[i]``, or the carried fit when
-    ``i`` is −1): no more than ``warm_every`` frames on, and every frame set between them close to
-    the straight-line blend of the two's 2D (``_anchors``)."""
-    f_start = start.frame_index if isinstance(start, Converged) else int(frames[start])
-    f_end = int(frames[run[j]])
-    if f_end - f_start > max(config.warm_every, 1):
-        return False
-    ends = (seen.of(start), seen.of(run[j]))
-    for k in run[i + 1 : j]:
-        w = (int(frames[k]) - f_start) / max(f_end - f_start, 1)
-        if not seen.close_to_blend(seen.of(k), ends, w, config.warm_motion):
-            return False
-    return True
-
-
-@dataclass
-class _Observed:
-    """The batch's 2D points by camera: ``uv`` ``[F, V, K, 2]`` px, ``weight`` ``[F, V, K]``, ``scale``
-    ``[F, V]`` px (the subject's box side), ``names`` the view slots."""
-
-    uv: np.ndarray
-    weight: np.ndarray
-    scale: np.ndarray
-    names: tuple[str, ...]
-
-    def of(self, f: int | Converged) -> dict[str, np.ndarray]:
-        """One frame set's (or a carried fit's) points by camera, ``[K, 4]``: u, v, weight, box side."""
-        if isinstance(f, Converged):
-            return f.seen
-        out = {}
-        for v, cam in enumerate(self.names):
-            if self.weight[f, v].any():
-                side = np.full((self.uv.shape[2], 1), self.scale[f, v])
-                out[cam] = np.concatenate([self.uv[f, v], self.weight[f, v][:, None], side], axis=1)
-        return out
-
-    @staticmethod
-    def close_to_blend(
-        points: dict[str, np.ndarray],
-        ends: tuple[dict[str, np.ndarray], dict[str, np.ndarray]],
-        w: float,
-        tolerance: float,
-    ) -> bool:
-        """90 % of the points of every camera seen at both ends within ``tolerance`` box sides of
-        their blend ``(1 − w) a + w b`` (median over those cameras); True where none is."""
-        errors = []
-        for cam, p in points.items():
-            a, b = ends[0].get(cam), ends[1].get(cam)
-            if a is None or b is None or len(a) != len(p) or len(b) != len(p):
-                continue
-            both = (p[:, 2] > 0) & (a[:, 2] > 0) & (b[:, 2] > 0)
-            if both.sum() < 3:
-                continue
-            blend = (1 - w) * a[both, :2] + w * b[both, :2]
-            d = np.linalg.norm(p[both, :2] - blend, axis=1) / max(float(p[0, 3]), 1.0)
-            errors.append(float(np.quantile(d, 0.9)))
-        return not errors or float(np.median(errors)) <= tolerance
-
-
-def _observed(batch: TTABatch) -> _Observed:
-    """The batch's kept 2D points (confidence above none; every group joined) on the host."""
-    if not batch.groups:
-        F, V = batch.num_frames, batch.num_views
-        return _Observed(np.zeros((F, V, 0, 2)), np.zeros((F, V, 0)), np.ones((F, V)), batch.view_names)
-    uv = torch.cat([g.uv for g in batch.groups], dim=2).cpu().numpy().astype(np.float64)
-    conf = torch.cat([g.conf for g in batch.groups], dim=2).cpu().numpy().astype(np.float64)
-    weight = conf * batch.view_mask.cpu().numpy()[..., None]
-    return _Observed(uv, weight, batch.kp_scale.cpu().numpy().astype(np.float64), batch.view_names)
-
-
-def _smooth_centres(
-    links: TemporalLinks,
-    seen: _Observed,
-    frames: np.ndarray,
-    persons: Sequence[int],
-    before: Mapping[int, Converged],
-    config: TTAConfig,
-) -> np.ndarray:
-    """``[F]`` bool: the frames whose 2D lies near the straight-line blend of their neighbours' (the
-    ``warm_motion`` test of ``_anchors``): the temporal term is centred there only, so a fast swing
-    is fitted to what the cameras see, not smoothed away."""
-    F = len(persons)
-    out = np.zeros(F, dtype=bool)
-    for f in range(F):
-        p, n = int(links.prev[f]), int(links.next[f])
-        if p < 0 or n < 0:
-            continue
-        if p >= F:  # the fit before the chunk
-            fit = before[persons[f]]
-            start, f_start = fit.seen, fit.frame_index
-        else:
-            start, f_start = seen.of(p), int(frames[p])
-        w = (int(frames[f]) - f_start) / max(int(frames[n]) - f_start, 1)
-        out[f] = seen.close_to_blend(seen.of(f), (start, seen.of(n)), w, config.warm_motion)
-    return out
-
-
-def _track(persons: Sequence[int], frames: np.ndarray, stamps: np.ndarray, person: int) -> list[int]:
-    """The positions of ``person``'s frames, in stamp order."""
-    return sorted(
-        (f for f in range(len(persons)) if persons[f] == person), key=lambda f: (stamps[f], frames[f])
     )
 
 
@@ -510,9 +304,9 @@ def _last_fits(
     """Per person the converged fit of their last frame set (``before``'s for people not in the batch)."""
     out = dict(before)
     frames = np.asarray(result.frame_indices)
-    seen = _observed(batch)
+    seen = observed_2d(batch)
     for person in sorted(set(persons)):
-        last = _track(persons, frames, stamps, person)[-1]
+        last = track_positions(persons, frames, stamps, person)[-1]
         out[person] = _converged(result, last, batch.view_names, int(stamps[last]))
         out[person].seen = seen.of(last)
     return out
