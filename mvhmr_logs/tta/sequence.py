@@ -4,8 +4,9 @@ The paper fits every frame set alone from the backbone's cold estimate, 200 step
 person, in stamp order:
 
 1. **Anchors** are fitted cold with ``steps``: the person's first frame set with nothing converged
-   before it (within ``temporal_max_gap_s``), then the first one at least ``warm_every`` frames
-   after the last anchor. They are few, and fitted in one batch.
+   before it (within ``temporal_max_gap_s``), then each next one as far on as the 2D allows, at most
+   ``warm_every`` frames, and the last before a gap or the chunk's end (``anchors.place_anchors``).
+   They are few where the motion is smooth, and fitted in one batch.
 2. **Every other frame set starts warm** (``tta/warm.py``): from the converged fits of the anchors
    either side of it, interpolated by frame index (or the one side there is), the virtual body
    placed from the frame set's own 2D, and runs ``warm_steps`` (at most ``steps``). The converged
@@ -13,8 +14,8 @@ person, in stamp order:
    an anchor, so a chunk boundary, a resumed run and a distributed share whose chunk before is done
    all start warm (a share whose chunk before is still being fitted elsewhere starts cold).
 3. With the temporal term on (``weights.temporal`` > 0), each frame whose 2D lies near the straight
-   blend of its neighbours' (``anchors.smooth_centres``) is tied to them, the last frame set before the
-   chunk included (as constant joints), and the second batch also holds the anchors among those
+   blend of its neighbours' (``anchors.smooth_centres``) is tied to them, the last frame set before
+   the chunk included (as constant joints), and the second batch also holds the anchors among those
    frames and their neighbours (from their converged fit). Calibration-free runs, whose fused body
    has no world position to tie, tie instead each person's position in the reference camera after
    the fit: one linear solve over the chunk of every frame's own position system plus the
