@@ -121,7 +121,15 @@ def median_acceleration(tracks: Path) -> float:
     from compare_pose2sim import our_joints
 
     joints, _ = our_joints(tracks, None)
-    return float(np.nanmedian(acceleration(joints, 60.0)))
+    return float(np.nanmedian(acceleration(joints, frame_rate_hz(tracks))))
+
+
+def frame_rate_hz(tracks: Path) -> float:
+    """The recording's frame sets per second, from the rows' stamps (median step per frame index)."""
+    rows = pq.read_table(tracks, columns=["frame_index", "timestamp_ns"]).to_pylist()
+    stamps = dict(sorted((r["frame_index"], r["timestamp_ns"]) for r in rows))
+    f, t = np.asarray(list(stamps)), np.asarray(list(stamps.values()), dtype=np.float64)
+    return float(1e9 / np.median(np.diff(t) / np.diff(f)))
 
 
 def pose2sim_acceleration() -> float | None:

@@ -91,8 +91,9 @@ def fuse(
     at_zero = _Placed(P, uv, w, root0)
     if prob.calibrated:
         transl, solved, err = _place_in_world(prob, qT, at_zero, root, keep_root and root is not None)
+        system = None
     else:
-        transl, solved, err = _place_in_reference_view(prob, qT, at_zero, orient_views, orient, ref)
+        transl, solved, err, system = _place_in_reference_view(prob, qT, at_zero, orient_views, orient, ref)
     final = body(orient, pose, shape, transl, rotation="rotmat", layouts=(OUTPUT_LAYOUT,), vertex_ids=None)
     joints3d = torch.cat([final.keypoints[OUTPUT_LAYOUT], final.joints], dim=1)
     return {
@@ -106,6 +107,7 @@ def fuse(
         "vertices": final.vertices,
         "reprojection_error_px": err,
         "translation_solved": solved,
+        "reference_system": system,
     }
 
 
@@ -135,10 +137,12 @@ def _place_in_reference_view(
     orient_views: torch.Tensor,
     orient: torch.Tensor,
     ref: torch.Tensor,
-) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, dict[str, torch.Tensor]]:
     """Calibration-free: the fused body ``at_zero`` (in the reference view's orientation ``orient``)
     solved in every view's own frame (``orient_views``; for the per-view errors ``[F, V]``), the
-    reference view's ``ref`` ``[F]`` kept as the translation ``[F, 3]``."""
+    reference view's ``ref`` ``[F]`` kept as the translation ``[F, 3]``; and that view's least-squares
+    system of the root position at its solution (``TTAResult.reference_system``), where a temporal
+    smoothing of the position starts (tta/sequence.py)."""
     batch = prob.batch
     P, uv, w, root0 = at_zero
     F, V, Kn = batch.num_frames, batch.num_views, P.shape[1]
@@ -159,13 +163,12 @@ def _place_in_reference_view(
     t_views, ok = t_views.reshape(F, V, 3), ok.reshape(F, V)
     cam_pts = P_views + t_views[:, :, None]
     err = _pixel_error(cam_pts, Kv, uv, w)
-    # the reference view's system at its solution: where a temporal smoothing of the position starts
     H, g = normal_equations(
         P_views[ar, ref], eye.expand(F, Kn, 3, 3), torch.zeros(F, Kn, 3, dtype=P.dtype, device=P.device),
         rays_from_pixels(uv, Kv)[ar, ref], w[ar, ref], t_views[ar, ref],
     )
-    prob.reference_system = {"H": H, "g": g, "root": t_views[ar, ref]}
-    return t_views[ar, ref] - root0, ok[ar, ref], err
+    system = {"H": H, "g": g, "root": t_views[ar, ref]}
+    return t_views[ar, ref] - root0, ok[ar, ref], err, system
 
 
 def _pixel_error(cam_pts: torch.Tensor, K: torch.Tensor, uv: torch.Tensor, w: torch.Tensor) -> torch.Tensor:

@@ -306,6 +306,7 @@ def _result(
     """The run's outputs on the host (the one copy from the device)."""
     batch, body_model, config = prob.batch, prob.body, prob.config
     frame_names = out.pop("frame_of_reference")
+    system = out.pop("reference_system")
     host = {k: v.detach().cpu().numpy() if isinstance(v, torch.Tensor) else v for k, v in out.items()}
     return TTAResult(
         mode=mode,
@@ -335,9 +336,7 @@ def _result(
         steps=config.steps,
         frame_steps=np.full(batch.num_frames, config.steps, dtype=np.int64),
         final_state={k: v.cpu().numpy() for k, v in final_state.items()},
-        reference_system=None
-        if prob.reference_system is None
-        else {k: v.detach().cpu().numpy() for k, v in prob.reference_system.items()},
+        reference_system=None if system is None else {k: v.detach().cpu().numpy() for k, v in system.items()},
         body_model=body_model.name,
         info={"component": backbone.component, "graph": config.graph, "init_strategy": config.init_strategy},
     )

@@ -22,6 +22,17 @@ from mvhmr_logs.tta.translation import rays_from_pixels, robust_combination, sol
 from mvhmr_logs.tta.vertices import consistency_vertex_ids
 
 
+def places_virtual_body(config: TTAConfig, calibrated: bool) -> bool:
+    """Whether a run places the virtual body in the world (our L_virtual_2d): calibrated, the term on,
+    a virtual view there."""
+    return (
+        calibrated
+        and config.weights.virtual_2d > 0
+        and config.use_virtual_view
+        and config.init_strategy != "none"
+    )
+
+
 class TTAProblem:
     """The fixed parts of one TTA run: masks, observations, the evaluation of bodies."""
 
@@ -58,12 +69,7 @@ class TTAProblem:
         self.all_layouts = [layout for layout, _, _, _ in self.groups]
         # Our calibrated L_virtual_2d: the virtual body, placed in the world at ``v_root``, seen by
         # every camera with extrinsics.
-        self.virtual_2d = (
-            calibrated
-            and config.weights.virtual_2d > 0
-            and config.use_virtual_view
-            and config.init_strategy != "none"
-        )
+        self.virtual_2d = places_virtual_body(config, calibrated)
         has_ext = self.orient_mask[..., None].to(batch.kp_scale.dtype)
         # L_virtual_2d's per-view scales (px), set by scale_world_terms once the subject is placed; the
         # box sides stay where a view has no extrinsics (its weights are zero there).
@@ -84,9 +90,6 @@ class TTAProblem:
             if links is not None and self.virtual_2d and config.weights.temporal > 0 and links.any
             else None
         )
-        # calibration-free: the reference view's position system after the fit (tta/fused.py), which
-        # tta/sequence.py may smooth over time
-        self.reference_system: dict[str, torch.Tensor] | None = None
         triangulated = (seen.sum(1) >= 2) & self.virtual_2d
         self.virtual_tie = torch.where(
             triangulated, torch.full_like(batch.kp_scale[:, 0], config.virtual_con_triangulated), 1.0

@@ -38,6 +38,7 @@ from mvhmr_logs.tta.anchors import observed_2d, place_anchors, smooth_centres, t
 from mvhmr_logs.tta.batch import TTABatch
 from mvhmr_logs.tta.optimise import run_tta
 from mvhmr_logs.tta.output import TTAResult, combine_frames
+from mvhmr_logs.tta.problem import places_virtual_body
 from mvhmr_logs.tta.temporal import link_frames, smooth_positions
 from mvhmr_logs.tta.warm import Converged, WarmStart
 
@@ -62,11 +63,11 @@ def fit_sequence(
     last frame set, which the next chunk starts from. ``before``: that of the chunk before."""
     stamps = np.asarray(timestamps_ns, dtype=np.int64)
     models = (backbone, body_model, mode, device)
-    result, fits = _fit(models, batch, config, persons, stamps, dict(before or {}))
+    before = dict(before or {})
+    result = _fit(models, batch, config, persons, stamps, before)
     if mode != "calibrated" and config.weights.temporal > 0 and result.reference_system is not None:
         _smooth_positions(result, persons, timestamps_ns, config)
-        fits = _last_fits(result, batch, persons, stamps, fits)
-    return result, fits
+    return result, _last_fits(result, batch, persons, stamps, before)
 
 
 def _smooth_positions(
@@ -98,17 +99,16 @@ def _fit(
     persons: Sequence[int],
     stamps: np.ndarray,
     before: dict[int, Converged],
-) -> tuple[TTAResult, dict[int, Converged]]:
-    """``fit_sequence`` but the calibration-free smoothing; ``models``: backbone, body model, mode, device."""
+) -> TTAResult:
+    """``fit_sequence``'s result before the calibration-free smoothing; ``models``: backbone, body
+    model, mode, device."""
     backbone, body_model, mode, device = models
     F = batch.num_frames
     frames = batch.frame_indices.cpu().numpy().astype(np.int64)
     tied = ties_over_time(config, mode)
     if config.warm_steps <= 0 and not tied:
-        result = run_tta(backbone, body_model, batch, config, mode=mode, device=device)
-        return result, _last_fits(result, batch, persons, stamps, before)
+        return run_tta(backbone, body_model, batch, config, mode=mode, device=device)
     max_gap_ns = config.temporal_max_gap_s * 1e9
-    carried = before
     before = {p: c for p, c in before.items() if p in set(persons)}
     seen = observed_2d(batch)
     anchors = place_anchors(persons, frames, stamps, before, config, seen)
@@ -134,7 +134,7 @@ def _fit(
         links = links.subset(second)
     if not second:
         assert cold is not None
-        return cold, _last_fits(cold, batch, persons, stamps, carried)
+        return cold
     start = _warm_start(batch, second, anchors, cold, persons, frames, stamps, before, max_gap_ns)
     # never more steps warm than cold (a --steps below warm_steps)
     warm_config = (
@@ -155,18 +155,12 @@ def _fit(
     result = combine_frames(parts, F)
     if tied and cold is not None:  # the tied anchors ran both: their steps and traces are the two runs'
         _append_runs(result, cold, anchors, warm, second)
-    return result, _last_fits(result, batch, persons, stamps, carried)
+    return result
 
 
 def ties_over_time(config: TTAConfig, mode: str) -> bool:
     """Whether the temporal term applies: on, calibrated, with L_virtual_2d's placed virtual body."""
-    return (
-        config.weights.temporal > 0
-        and mode == "calibrated"
-        and config.weights.virtual_2d > 0
-        and config.use_virtual_view
-        and config.init_strategy != "none"
-    )
+    return config.weights.temporal > 0 and places_virtual_body(config, mode == "calibrated")
 
 
 def _warm_start(
